@@ -1,0 +1,19 @@
+# The paper's settings (section 5): one translator, targets stored at insertion, hard target copy
+# every 500 steps, 16 samples per step. Kept to reproduce the paper; see robust.yaml for the default.
+_target_: gsrl.adaptation.AdaptationSettings
+population: 1
+hidden: 128
+lr: 0.001
+batch_size: 16
+buffer_size: 10000
+learning_starts: 16
+train_freq: 1
+gradient_steps: 1
+epsilon: 0.02
+targets: stored
+target_network: hard
+tau: 1.0
+target_update_every: 500
+normalise_input: false
+huber_delta: 1.0
+selection_ema: 0.05

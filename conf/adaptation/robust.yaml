@@ -1,0 +1,19 @@
+# Robust defaults (see README, "Robust recovery"): a population of translators trained side by side,
+# fresh targets recomputed from Polyak-averaged target translators, standardised inputs.
+_target_: gsrl.adaptation.AdaptationSettings
+population: 8
+hidden: 128
+lr: 0.001
+batch_size: 64
+buffer_size: 10000
+learning_starts: 200
+train_freq: 1
+gradient_steps: 1
+epsilon: 0.02
+targets: recompute
+target_network: polyak
+tau: 0.01
+target_update_every: 500
+normalise_input: true
+huber_delta: 1.0
+selection_ema: 0.05

@@ -1,0 +1,31 @@
+# GSRL: re-use a trained policy after its observation encoding changes.
+# Groups mirror the modules of the `gsrl` package; see README.md for every option.
+defaults:
+  - gsrl_schema
+  - env: mountain_car
+  - perturbation: swap_scale
+  - policy: dqn
+  - forward_model: learned
+  - adaptation: robust
+  - logger: wandb
+  - _self_
+
+seed: 0            # seeds the adaptation run (translator init, exploration, env resets, sampling)
+lookahead: 10      # λ: forward-model steps per target (appendix A)
+beta: 1.0          # β: weight of the decoder's reconstruction loss (equation 9)
+steps: 10000       # adaptation budget in real env steps
+eval_every: 500    # env steps between evaluations
+threads: 1         # torch threads per job (1 is fastest for these small nets, and safe in sweeps)
+cache_dir: ${oc.env:GSRL_CACHE_DIR,"~/.cache/gsrl"}   # trained source policies and forward models
+
+eval:
+  episodes: 10            # fixed-seed episodes on the eval env (original initialisation, greedy)
+  seed: 10000             # episode i uses seed eval.seed + i
+  grid: 41                # grid × grid true states for agreement, gt error and policy maps
+  return_tolerance: 0.05  # recovered: return within 5 % of the source policy's ...
+  agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid
+  policy_maps: 4          # policy-map checkpoints besides step 0
+
+hydra:
+  job:
+    chdir: false

@@ -1,0 +1,2 @@
+# No change of encoding: a control (the translator should learn the identity)
+_target_: gsrl.perturbations.Identity

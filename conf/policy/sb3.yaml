@@ -1,0 +1,5 @@
+# Any saved SB3 model: policy.path=/path/to/model.zip policy.algo=PPO
+_target_: gsrl.policies.SB3Policy
+path: ???
+algo: DQN
+env_id: ${env.id}

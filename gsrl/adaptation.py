@@ -1,0 +1,228 @@
+"""The GSRL loop (section 4, appendix A): learn μ from forward-model targets, never from ground truth.
+
+Every real step t: translate o⁺_t with the acting member, act a_t = π(μ(o⁺_t)) (ε-greedy), observe
+o⁺_{t+1}. A *window* (o⁺_s, a_s..a_{s+λ-1}, o⁺_{s+1}..o⁺_{s+λ}) is stored once its λ steps are known
+(or the episode ends, with the remaining steps masked: targets never cross an episode boundary).
+Targets ô_{s+k} = f^k(μ̄(o⁺_s), a_s..a_{s+k-1}) come from one batched rollout of the forward model from
+the target translator μ̄; μ is trained so that μ(o⁺_{s+k}) ≈ ô_{s+k} (Huber), plus β × the
+decoder's reconstruction of o⁺_{s+k} (equation 9). The loop only ever sees o⁺, its own actions and
+the forward model: no reward, no hidden state, no old observation.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from gsrl.dynamics import ForwardModel, rollout
+from gsrl.policies import Policy
+from gsrl.translator import PopulationMLP, Translator
+
+
+class Diverged(RuntimeError):
+    """A loss or translation became non-finite; the run stops and its summary says so."""
+
+
+@dataclass
+class AdaptationSettings:
+    """The loop's knobs; see ``conf/adaptation/*.yaml`` for the shipped presets and why."""
+
+    population: int = 1
+    hidden: int = 128
+    lr: float = 1e-3
+    batch_size: int = 64
+    buffer_size: int = 10_000
+    learning_starts: int = 200
+    train_freq: int = 1
+    gradient_steps: int = 1
+    epsilon: float = 0.02
+    targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
+    target_network: str = "polyak"  # polyak | hard | off
+    tau: float = 0.01
+    target_update_every: int = 500  # env steps between hard copies
+    normalise_input: bool = True
+    huber_delta: float = 1.0
+    selection_ema: float = 0.05  # weight of the newest loss in each member's running loss
+
+
+class WindowBuffer:
+    """Ring buffer of λ-step windows (with optional stored targets), preallocated numpy arrays."""
+
+    def __init__(self, capacity: int, lookahead: int, new_dim: int, old_dim: int, members: int,
+                 store_targets: bool):
+        self.capacity, self.size, self.pos = capacity, 0, 0
+        self.start = np.zeros((capacity, new_dim), np.float32)
+        self.actions = np.zeros((capacity, lookahead), np.int64)
+        self.future = np.zeros((capacity, lookahead, new_dim), np.float32)
+        self.mask = np.zeros((capacity, lookahead), bool)
+        self.targets = (
+            np.zeros((capacity, members, lookahead, old_dim), np.float32) if store_targets else None
+        )
+
+    def add(self, start: np.ndarray, actions: np.ndarray, future: np.ndarray,
+            targets: np.ndarray | None) -> None:
+        """Store one window whose first ``len(actions)`` steps are real (the rest masked)."""
+        i, k = self.pos, len(actions)
+        self.start[i] = start
+        self.actions[i, :k], self.actions[i, k:] = actions, 0
+        self.future[i, :k], self.future[i, k:] = future, 0.0
+        self.mask[i, :k], self.mask[i, k:] = True, False
+        if self.targets is not None:
+            self.targets[i] = targets
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+
+class GSRL:
+    """One adaptation run: env interaction, window bookkeeping, target generation, updates."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        policy: Policy,
+        forward_model: ForwardModel,
+        translator: Translator,
+        settings: AdaptationSettings,
+        lookahead: int,
+        beta: float,
+        seed: int,
+    ):
+        self.env, self.policy, self.forward_model = env, policy, forward_model
+        self.translator, self.s = translator, settings
+        self.lookahead, self.beta = lookahead, beta
+        self.rng = np.random.default_rng(seed)
+        env.action_space.seed(seed)
+        members = translator.members
+        self.target_mu: PopulationMLP = (
+            translator.mu if settings.target_network == "off" else copy.deepcopy(translator.mu)
+        ).requires_grad_(settings.target_network == "off")
+        self.optimiser = torch.optim.Adam(translator.parameters(), lr=settings.lr)
+        old_dim = translator.centre.shape[0]
+        new_dim = env.observation_space.shape[0]
+        self.buffer = WindowBuffer(settings.buffer_size, lookahead, new_dim, old_dim, members,
+                                   store_targets=settings.targets == "stored")
+        self.running_loss = torch.full((members,), float("inf"))
+        self.selected = 0
+        self.env_steps = self.episodes = self.updates = 0
+        self.last_losses: dict[str, float] = {}
+        obs, _ = env.reset(seed=seed)
+        self._new_episode(obs)
+
+    # ---------------------------------------------------------------- interaction
+    def _new_episode(self, obs: np.ndarray) -> None:
+        self.traj_obs: list[np.ndarray] = [obs]
+        self.traj_act: list[int] = []
+        self.pending_norm: list[np.ndarray] = [obs]
+
+    def act(self, obs: np.ndarray) -> int:
+        """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy."""
+        if self.rng.random() < self.s.epsilon:
+            return int(self.rng.integers(self.policy.n_actions))
+        x = self.translator.translate(torch.from_numpy(obs[None]), self.selected)
+        return int(self.policy.act(x)[0])
+
+    def step(self) -> None:
+        """One real env step, the windows it completes, and the scheduled updates."""
+        action = self.act(self.traj_obs[-1])
+        obs, _, terminated, truncated, _ = self.env.step(action)
+        self.traj_obs.append(obs)
+        self.traj_act.append(action)
+        self.pending_norm.append(obs)
+        self.env_steps += 1
+        t = len(self.traj_act)
+        if t >= self.lookahead:
+            self._store_window(t - self.lookahead, t)
+        if terminated or truncated:
+            for s in range(max(0, t - self.lookahead + 1), t):
+                self._store_window(s, t)
+            self.episodes += 1
+            obs, _ = self.env.reset()
+            self._new_episode(obs)
+        if self.s.target_network == "hard" and self.env_steps % self.s.target_update_every == 0:
+            self.target_mu.load_state_dict(self.translator.mu.state_dict())
+        if self.buffer.size >= self.s.learning_starts and self.env_steps % self.s.train_freq == 0:
+            self._flush_norm()
+            for _ in range(self.s.gradient_steps):
+                self.update()
+
+    def _flush_norm(self) -> None:
+        if self.pending_norm:
+            self.translator.input_norm.update(torch.from_numpy(np.stack(self.pending_norm)))
+            self.pending_norm = []
+
+    def _store_window(self, s: int, end: int) -> None:
+        """Window from start s to real step ``end`` (exclusive of later steps)."""
+        actions = np.asarray(self.traj_act[s:end], np.int64)
+        future = np.stack(self.traj_obs[s + 1 : end + 1])
+        start = self.traj_obs[s]
+        targets = None
+        if self.buffer.targets is not None:
+            self._flush_norm()
+            pad = np.zeros(self.lookahead, np.int64)
+            pad[: len(actions)] = actions
+            targets = self.targets(torch.from_numpy(start[None]), torch.from_numpy(pad[None]))
+            targets = targets[:, 0].numpy()
+        self.buffer.add(start, actions, future, targets)
+
+    # ---------------------------------------------------------------- learning
+    @torch.no_grad()
+    def targets(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """ô for every member: f^k(μ̄(o⁺_s), a_s..), k = 1..λ, normalised old units (P, B, λ, d)."""
+        tr = self.translator
+        members, batch = tr.members, start.shape[0]
+        x0 = tr.to_old(self.target_mu(tr._members_view(tr.standardise(start))))
+        future = rollout(self.forward_model, x0.reshape(members * batch, -1),
+                         actions.repeat(members, 1))
+        return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
+
+    def update(self) -> None:
+        """One gradient step of equation 9 on a sampled batch of windows, all members at once."""
+        buf, tr = self.buffer, self.translator
+        idx = self.rng.integers(0, buf.size, self.s.batch_size)
+        start = torch.from_numpy(buf.start[idx])
+        actions = torch.from_numpy(buf.actions[idx])
+        future = torch.from_numpy(buf.future[idx])
+        mask = torch.from_numpy(buf.mask[idx]).to(torch.float32)
+        if buf.targets is None:
+            target = self.targets(start, actions)
+        else:
+            target = torch.from_numpy(buf.targets[idx]).transpose(0, 1)
+        batch, lam, new_dim = future.shape
+        flat = future.reshape(batch * lam, new_dim)
+        y = tr.encode(flat)  # (P, B·λ, d)
+        recon = tr.decode(y)
+        d = self.s.huber_delta
+        trans = nn.functional.huber_loss(y, target.reshape(tr.members, batch * lam, -1),
+                                         delta=d, reduction="none").mean(-1)
+        rec = nn.functional.huber_loss(recon, tr.standardise(flat).expand_as(recon), delta=d,
+                                       reduction="none").mean(-1)
+        weight = mask.reshape(1, -1) / mask.sum()
+        trans, rec = (trans * weight).sum(1), (rec * weight).sum(1)  # (P,)
+        total = trans + self.beta * rec
+        loss = total.sum()
+        if not torch.isfinite(loss):
+            raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimiser.step()
+        self.updates += 1
+        if self.s.target_network == "polyak":
+            with torch.no_grad():
+                torch._foreach_lerp_(list(self.target_mu.parameters()),
+                                     list(tr.mu.parameters()), self.s.tau)
+        self._select(total.detach())
+        trans, rec = trans.detach(), rec.detach()
+        self.last_losses = {"loss/translation": float(trans[self.selected]),
+                            "loss/reconstruction": float(rec[self.selected])}
+
+    def _select(self, total: torch.Tensor) -> None:
+        """Act with the member whose running self-supervised loss is lowest."""
+        a = self.s.selection_ema
+        fresh = torch.isinf(self.running_loss)
+        self.running_loss = torch.where(fresh, total, (1 - a) * self.running_loss + a * total)
+        self.selected = int(torch.argmin(self.running_loss))

@@ -1,0 +1,65 @@
+"""Content-addressed cache of pre-change artifacts (source policies, forward models).
+
+Each artifact lives in ``<cache_dir>/<kind>/<hash>/`` where the hash is taken over exactly the
+config that determines it. It is built in a private temporary folder under a file lock and then
+renamed into place, so parallel jobs build it once and nobody ever reads a half-written file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from filelock import FileLock
+
+from gsrl.config import ConfigError
+
+
+def config_hash(key: dict[str, Any]) -> str:
+    """Stable short hash of a JSON-able config."""
+    blob = json.dumps(key, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def writable_dir(path: str | Path, key: str) -> Path:
+    """Create ``path`` if needed and fail in one line if it cannot be written."""
+    path = Path(path).expanduser()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{key}={str(path)!r} is not writable ({exc.strerror})") from None
+    return path
+
+
+def cached_artifact(
+    cache_dir: str | Path,
+    kind: str,
+    key: dict[str, Any],
+    filename: str,
+    build: Callable[[Path], None],
+) -> Path:
+    """Return ``<cache>/<kind>/<hash>/<filename>``, building it once (atomically) if missing."""
+    root = writable_dir(Path(cache_dir).expanduser() / kind, "cache_dir")
+    digest = config_hash(key)
+    final = root / digest
+    if (final / filename).exists():
+        return final / filename
+    with FileLock(str(root / f"{digest}.lock")):
+        if (final / filename).exists():  # built by another job while we waited
+            return final / filename
+        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{digest}-", dir=root))
+        try:
+            build(tmp / filename)
+            (tmp / "key.json").write_text(json.dumps(key, indent=2, sort_keys=True, default=str))
+            os.replace(tmp, final)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return final / filename

@@ -1,0 +1,80 @@
+"""Config schemas (Hydra ConfigStore) and the value checks that turn bad input into one clear line."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; its message is one line naming the key, the value and what is allowed."""
+
+
+@dataclass
+class EvalConfig:
+    """How a translator is judged: fixed-seed episodes, a state grid, the recovery criterion."""
+
+    episodes: int = 10
+    seed: int = 10_000
+    grid: int = 41
+    return_tolerance: float = 0.05
+    agreement_threshold: float = 0.95
+    policy_maps: int = 4
+
+
+@dataclass
+class GSRLConfig:
+    """Top-level keys; groups (env, perturbation, policy, forward_model, adaptation, logger) are free-form."""
+
+    seed: int = 0
+    lookahead: int = 10
+    beta: float = 1.0
+    steps: int = 10_000
+    eval_every: int = 500
+    threads: int = 1
+    cache_dir: str = "~/.cache/gsrl"
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    env: Any = None
+    perturbation: Any = None
+    policy: Any = None
+    forward_model: Any = None
+    adaptation: Any = None
+    logger: Any = None
+
+
+def register_configs() -> None:
+    """Make the schema available as ``gsrl_schema`` in config.yaml's defaults list."""
+    ConfigStore.instance().store(name="gsrl_schema", node=GSRLConfig)
+
+
+def _require(ok: bool, key: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}={value!r} is invalid: {allowed}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Reject values the schema's types cannot catch, before any work starts."""
+    _require(cfg.lookahead >= 1, "lookahead", cfg.lookahead, "must be an integer >= 1")
+    _require(cfg.beta >= 0, "beta", cfg.beta, "must be a number >= 0")
+    _require(cfg.steps > 0, "steps", cfg.steps, "must be an integer > 0")
+    _require(cfg.eval_every > 0, "eval_every", cfg.eval_every, "must be an integer > 0")
+    _require(cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")
+    _require(cfg.eval.episodes >= 1, "eval.episodes", cfg.eval.episodes, "must be >= 1")
+    _require(cfg.eval.grid >= 2, "eval.grid", cfg.eval.grid, "must be >= 2")
+    ad = cfg.adaptation
+    _require(ad.population >= 1, "adaptation.population", ad.population, "must be >= 1")
+    _require(ad.lr > 0, "adaptation.lr", ad.lr, "must be > 0")
+    _require(ad.batch_size >= 1, "adaptation.batch_size", ad.batch_size, "must be >= 1")
+    _require(ad.buffer_size >= 1, "adaptation.buffer_size", ad.buffer_size, "must be >= 1")
+    _require(0 <= ad.epsilon <= 1, "adaptation.epsilon", ad.epsilon, "must be in [0, 1]")
+    targets = ("recompute", "stored")
+    _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
+    modes = ("polyak", "hard", "off")
+    _require(ad.target_network in modes, "adaptation.target_network", ad.target_network,
+             f"allowed: {modes}")
+    _require(0 < ad.tau <= 1, "adaptation.tau", ad.tau, "must be in (0, 1]")
+    _require(ad.target_update_every >= 1, "adaptation.target_update_every",
+             ad.target_update_every, "must be >= 1")

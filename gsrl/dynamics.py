@@ -1,0 +1,238 @@
+"""Forward models f(o_t, a_t) -> o_{t+1} in the *old* encoding: a learned MLP or the true dynamics.
+
+Both work on batches of torch tensors, so λ-step targets for many starts are one batched rollout.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from gsrl.cache import cached_artifact
+from gsrl.envs import make_env
+from gsrl.policies import Policy
+
+
+class ForwardModel(Protocol):
+    """Batched one-step prediction in old-encoding units."""
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+
+
+class MountainCarOracle:
+    """MountainCar-v0's true dynamics, written from gymnasium's equations, batched in torch."""
+
+    force, gravity, max_speed = 0.001, 0.0025, 0.07
+    min_position, max_position = -1.2, 0.6
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        position, velocity = obs[..., 0], obs[..., 1]
+        velocity = velocity + (action.to(obs.dtype) - 1) * self.force
+        velocity = velocity - self.gravity * torch.cos(3 * position)
+        velocity = velocity.clamp(-self.max_speed, self.max_speed)
+        position = (position + velocity).clamp(self.min_position, self.max_position)
+        velocity = torch.where((position <= self.min_position) & (velocity < 0), 0.0, velocity)
+        return torch.stack([position, velocity], dim=-1)
+
+
+ORACLES = {"MountainCar-v0": MountainCarOracle}
+
+
+def oracle(env_id: str, policy: Policy | None = None, policy_key: dict | None = None,
+           cache_dir: str | None = None) -> ForwardModel:
+    """The true-dynamics forward model of ``env_id`` (needs no data, so ignores the policy)."""
+    from gsrl.config import ConfigError
+
+    if env_id not in ORACLES:
+        raise ConfigError(
+            f"forward_model=oracle has no true dynamics for env.id={env_id!r}; "
+            f"allowed: {sorted(ORACLES)}"
+        )
+    return ORACLES[env_id]()
+
+
+class LearnedForwardModel(nn.Module):
+    """The paper's MLP: [o, one-hot a] -> normalised Δo, 3 hidden layers of 256 ReLU units."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3):
+        super().__init__()
+        self.n_actions = n_actions
+        sizes = [obs_dim + n_actions] + [hidden] * layers
+        blocks: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            blocks += [nn.Linear(a, b), nn.ReLU()]
+        self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], obs_dim))
+        for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
+            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
+
+    def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
+        """Fit input/output shifts and scales on the training split."""
+        self.obs_mean.copy_(obs.mean(0))
+        self.obs_std.copy_(obs.std(0).clamp_min(1e-6))
+        self.delta_mean.copy_(delta.mean(0))
+        self.delta_std.copy_(delta.std(0).clamp_min(1e-8))
+
+    def normalised_delta(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = (obs - self.obs_mean) / self.obs_std
+        onehot = nn.functional.one_hot(action.long(), self.n_actions).to(obs.dtype)
+        return self.net(torch.cat([x, onehot], dim=-1))
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return obs + self.normalised_delta(obs, action) * self.delta_std + self.delta_mean
+
+
+@dataclass
+class Transitions:
+    """Old-encoding experience gathered before the change, grouped by episode for λ-step checks."""
+
+    obs: np.ndarray  # (N, d)
+    actions: np.ndarray  # (N,)
+    next_obs: np.ndarray  # (N, d)
+    episode: np.ndarray  # (N,) episode index
+
+
+def collect_transitions(
+    env_id: str, policy: Policy, steps: int, epsilon: float, seed: int, full_state_init: bool
+) -> Transitions:
+    """Run the source policy (ε-greedy) on the *unperturbed* env, as during original operation."""
+    env = make_env(env_id, full_state_init=full_state_init)
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    rows: list[tuple[np.ndarray, int, np.ndarray, int]] = []
+    episode = 0
+    for _ in range(steps):
+        if rng.random() < epsilon:
+            action = int(rng.integers(policy.n_actions))
+        else:
+            action = int(policy.act(torch.as_tensor(obs[None]))[0])
+        next_obs, _, terminated, truncated, _ = env.step(action)
+        rows.append((obs, action, next_obs, episode))
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+            episode += 1
+    env.close()
+    o, a, n, e = zip(*rows)
+    return Transitions(np.array(o), np.array(a), np.array(n), np.array(e))
+
+
+def split_by_episode(data: Transitions, holdout: float) -> tuple[Transitions, Transitions]:
+    """Hold out the last episodes, so λ-step validation windows are unseen trajectories."""
+    cut_episode = int(math.floor(data.episode.max() * (1 - holdout)))
+    train = data.episode < cut_episode
+    pick = lambda mask: Transitions(*(x[mask] for x in vars(data).values()))  # noqa: E731
+    return pick(train), pick(~train)
+
+
+def train_forward_model(
+    data: Transitions,
+    n_actions: int,
+    hidden: int,
+    layers: int,
+    lr: float,
+    epochs: int,
+    batch_size: int,
+    seed: int,
+) -> LearnedForwardModel:
+    """Fit Δo with MSE and Adam on normalised inputs and outputs."""
+    torch.manual_seed(seed)
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    act = torch.as_tensor(data.actions)
+    delta = torch.as_tensor(data.next_obs, dtype=torch.float32) - obs
+    model = LearnedForwardModel(obs.shape[1], n_actions, hidden, layers)
+    model.set_normalisation(obs, delta)
+    target = (delta - model.delta_mean) / model.delta_std
+    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    generator = torch.Generator().manual_seed(seed)
+    for _ in tqdm(range(epochs), desc="forward model", unit="epoch", leave=False):
+        for idx in torch.randperm(len(obs), generator=generator).split(batch_size):
+            loss = nn.functional.mse_loss(model.normalised_delta(obs[idx], act[idx]), target[idx])
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+    return model.eval().requires_grad_(False)
+
+
+def lookahead_windows(data: Transitions, lookahead: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All (start obs, λ actions, λ true next obs) windows that stay inside one episode."""
+    n = len(data.obs) - lookahead + 1
+    if n <= 0:
+        return np.empty((0, data.obs.shape[1])), np.empty((0, lookahead)), np.empty((0,))
+    idx = np.arange(n)[:, None] + np.arange(lookahead)[None]
+    same = (data.episode[idx] == data.episode[idx[:, :1]]).all(1)
+    idx = idx[same]
+    return data.obs[idx[:, 0]], data.actions[idx], data.next_obs[idx]
+
+
+@torch.no_grad()
+def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Roll f from ``start`` (B, d) through ``actions`` (B, λ): predictions (B, λ, d)."""
+    preds = []
+    obs = start
+    for k in range(actions.shape[1]):
+        obs = model(obs, actions[:, k])
+        preds.append(obs)
+    return torch.stack(preds, dim=1)
+
+
+def forward_model_errors(
+    model: ForwardModel, data: Transitions, lookahead: int, scale: np.ndarray
+) -> dict[str, float]:
+    """One-step and λ-step RMSE on held-out data, in normalised old units (divided by ``scale``)."""
+    scale_t = torch.as_tensor(scale, dtype=torch.float32)
+    start, actions, future = lookahead_windows(data, lookahead)
+    if len(start) == 0:
+        return {}
+    pred = rollout(
+        model, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions)
+    )
+    err = (pred - torch.as_tensor(future, dtype=torch.float32)) / scale_t
+    return {
+        "forward_model/one_step_rmse": float(err[:, 0].pow(2).mean().sqrt()),
+        "forward_model/lookahead_rmse": float(err[:, -1].pow(2).mean().sqrt()),
+    }
+
+
+def learned(
+    env_id: str,
+    policy: Policy,
+    policy_key: dict,
+    cache_dir: str,
+    transitions: int = 50_000,
+    epsilon: float = 0.3,
+    full_state_init: bool = True,
+    holdout: float = 0.1,
+    hidden: int = 256,
+    layers: int = 3,
+    lr: float = 1e-3,
+    epochs: int = 30,
+    batch_size: int = 256,
+    seed: int = 0,
+) -> LearnedForwardModel:
+    """The cached learned forward model for this exact configuration, trained on first use."""
+    key = dict(
+        env_id=env_id, policy=policy_key, transitions=transitions, epsilon=epsilon,
+        full_state_init=full_state_init, holdout=holdout, hidden=hidden, layers=layers, lr=lr,
+        epochs=epochs, batch_size=batch_size, seed=seed,
+    )
+
+    def build(path: Path) -> None:
+        data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
+        train, _ = split_by_episode(data, holdout)
+        model = train_forward_model(train, policy.n_actions, hidden, layers, lr, epochs,
+                                    batch_size, seed)
+        torch.save({"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1]}, path)
+
+    path = cached_artifact(cache_dir, "forward_model", key, "model.pt", build)
+    blob = torch.load(path, weights_only=True)
+    model = LearnedForwardModel(blob["obs_dim"], policy.n_actions, hidden, layers)
+    model.load_state_dict(blob["state_dict"])
+    return model.eval().requires_grad_(False)

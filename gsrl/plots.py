@@ -1,0 +1,40 @@
+"""Figures a reader understands without the code (figure 7's policy maps)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+ACTION_STYLE = {0: ("o", "tab:blue", "left"), 1: ("s", "tab:green", "no-op"),
+                2: ("x", "tab:orange", "right")}
+
+
+def policy_map(ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tuple[str, ...],
+               title: str) -> None:
+    """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right."""
+    for action in np.unique(actions):
+        marker, colour, label = ACTION_STYLE.get(int(action), ("+", "grey", f"action {action}"))
+        pick = actions == action
+        ax.scatter(states[pick, 0], states[pick, 1], s=8, marker=marker, c=colour, label=label)
+    ax.set_xlabel(f"true {names[0]}")
+    ax.set_ylabel(f"true {names[1]}")
+    ax.set_title(title)
+
+
+def save_policy_maps(path: Path, states: np.ndarray, maps: list[tuple[str, np.ndarray]],
+                     names: tuple[str, ...]) -> Path:
+    """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG."""
+    fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4), squeeze=False)
+    for ax, (title, actions) in zip(axes[0], maps):
+        policy_map(ax, states, actions, names, title)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

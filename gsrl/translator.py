@@ -1,0 +1,119 @@
+"""Translator μ: o⁺ -> o and decoder μ⁻¹: o -> o⁺, as a population of P members in one batched model.
+
+Each member is the paper's network (one hidden layer of 128 tanh units, linear output, Xavier
+weights, zero biases). Members share data but not weights; all P are evaluated with one ``baddbmm``
+per layer. Inputs are standardised with running statistics of o⁺ (seen data only); outputs live in
+*normalised old units* ``(o - centre) / half_range`` of the old observation bounds, which the agent
+knew before the change.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class PopulationMLP(nn.Module):
+    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out)."""
+
+    def __init__(self, members: int, d_in: int, hidden: int, d_out: int):
+        super().__init__()
+        self.w1 = nn.Parameter(torch.empty(members, d_in, hidden))
+        self.b1 = nn.Parameter(torch.zeros(members, 1, hidden))
+        self.w2 = nn.Parameter(torch.empty(members, hidden, d_out))
+        self.b2 = nn.Parameter(torch.zeros(members, 1, d_out))
+        self.reset_members(torch.ones(members, dtype=torch.bool))
+
+    @torch.no_grad()
+    def reset_members(self, which: torch.Tensor) -> None:
+        """Xavier weights and zero biases for the selected members (initialisation or re-start)."""
+        for p in range(self.w1.shape[0]):
+            if which[p]:
+                nn.init.xavier_uniform_(self.w1[p])
+                nn.init.xavier_uniform_(self.w2[p])
+                self.b1[p].zero_()
+                self.b2[p].zero_()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
+        return torch.baddbmm(self.b2, h, self.w2)
+
+
+class RunningNorm(nn.Module):
+    """Running mean/variance of o⁺ (Chan's parallel update), to standardise the translator input."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros(()))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, x.shape[-1])
+        n, total = x.shape[0], self.count + x.shape[0]
+        delta = x.mean(0) - self.mean
+        batch_var = x.var(0, unbiased=False)
+        self.var.copy_((self.var * self.count + batch_var * n + delta**2 * self.count * n / total)
+                       / total)
+        self.mean.add_(delta * n / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.var.clamp_min(1e-12).sqrt()
+
+
+class Translator(nn.Module):
+    """μ and μ⁻¹ for P members, with old-unit normalisation built in."""
+
+    def __init__(
+        self,
+        new_dim: int,
+        old_low: torch.Tensor,
+        old_high: torch.Tensor,
+        hidden: int = 128,
+        members: int = 1,
+        normalise_input: bool = True,
+    ):
+        super().__init__()
+        old_dim = old_low.shape[0]
+        self.members = members
+        self.normalise_input = normalise_input
+        self.input_norm = RunningNorm(new_dim)
+        self.register_buffer("centre", (old_high + old_low) / 2)
+        self.register_buffer("half_range", (old_high - old_low) / 2)
+        self.mu = PopulationMLP(members, new_dim, hidden, old_dim)
+        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim)
+
+    def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
+        """The translator's (and decoder target's) view of o⁺."""
+        return self.input_norm(obs_plus) if self.normalise_input else obs_plus
+
+    def _members_view(self, x: torch.Tensor) -> torch.Tensor:
+        return x.expand(self.members, *x.shape) if x.dim() == 2 else x
+
+    def encode(self, obs_plus: torch.Tensor) -> torch.Tensor:
+        """μ in normalised old units: (N, d⁺) or (P, N, d⁺) -> (P, N, d)."""
+        return self.mu(self._members_view(self.standardise(obs_plus)))
+
+    def decode(self, y: torch.Tensor) -> torch.Tensor:
+        """μ⁻¹ from normalised old units back to standardised o⁺."""
+        return self.mu_inv(y)
+
+    def to_old(self, y: torch.Tensor) -> torch.Tensor:
+        return self.centre + self.half_range * y
+
+    def to_normalised(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.centre) / self.half_range
+
+    def forward(self, obs_plus: torch.Tensor) -> torch.Tensor:
+        """μ(o⁺) in old observation units, every member: (P, N, d)."""
+        return self.to_old(self.encode(obs_plus))
+
+    @torch.no_grad()
+    def translate(self, obs_plus: torch.Tensor, member: int) -> torch.Tensor:
+        """One member's translation (N, d) for acting and evaluation, without building all P."""
+        x = self.standardise(obs_plus)
+        mu = self.mu
+        h = torch.tanh(torch.addmm(mu.b1[member], x, mu.w1[member]))
+        return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
