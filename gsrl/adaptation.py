@@ -38,7 +38,7 @@ class AdaptationSettings:
     batch_size: int = 64
     buffer_size: int = 10_000
     learning_starts: int = 200
-    train_freq: int = 1
+    train_freq: int = 1  # env steps between flushes+updates (windows are batched per flush)
     gradient_steps: int = 1
     epsilon: float = 0.02
     targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
@@ -59,23 +59,27 @@ class WindowBuffer:
         self.start = np.zeros((capacity, new_dim), np.float32)
         self.actions = np.zeros((capacity, lookahead), np.int64)
         self.future = np.zeros((capacity, lookahead, new_dim), np.float32)
-        self.mask = np.zeros((capacity, lookahead), bool)
+        self.length = np.zeros(capacity, np.int64)  # real steps in the window (1..λ)
         self.targets = (
             np.zeros((capacity, members, lookahead, old_dim), np.float32) if store_targets else None
         )
 
     def add(self, start: np.ndarray, actions: np.ndarray, future: np.ndarray,
-            targets: np.ndarray | None) -> None:
-        """Store one window whose first ``len(actions)`` steps are real (the rest masked)."""
-        i, k = self.pos, len(actions)
-        self.start[i] = start
-        self.actions[i, :k], self.actions[i, k:] = actions, 0
-        self.future[i, :k], self.future[i, k:] = future, 0.0
-        self.mask[i, :k], self.mask[i, k:] = True, False
+            length: np.ndarray, targets: np.ndarray | None) -> None:
+        """Store a batch of windows; steps beyond each window's ``length`` are padding."""
+        idx = (self.pos + np.arange(len(start))) % self.capacity
+        self.start[idx], self.actions[idx], self.future[idx] = start, actions, future
+        self.length[idx] = length
         if self.targets is not None:
-            self.targets[i] = targets
-        self.pos = (i + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
+            self.targets[idx] = targets
+        self.pos = int((self.pos + len(start)) % self.capacity)
+        self.size = min(self.size + len(start), self.capacity)
+
+    def sample(self, rng: np.random.Generator, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        """Uniform (window, k) pairs with k inside the window: the paper's replay of target pairs."""
+        idx = rng.integers(0, self.size, batch)
+        k = (rng.random(batch) * self.length[idx]).astype(np.int64)
+        return idx, k
 
 
 class GSRL:
@@ -100,12 +104,15 @@ class GSRL:
         members = translator.members
         self.target_mu: PopulationMLP = (
             translator.mu if settings.target_network == "off" else copy.deepcopy(translator.mu)
-        ).requires_grad_(settings.target_network == "off")
+        )
+        if settings.target_network != "off":
+            self.target_mu.requires_grad_(False)
         self.optimiser = torch.optim.Adam(translator.parameters(), lr=settings.lr)
         old_dim = translator.centre.shape[0]
         new_dim = env.observation_space.shape[0]
         self.buffer = WindowBuffer(settings.buffer_size, lookahead, new_dim, old_dim, members,
                                    store_targets=settings.targets == "stored")
+        self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.running_loss = torch.full((members,), float("inf"))
         self.selected = 0
         self.env_steps = self.episodes = self.updates = 0
@@ -117,7 +124,6 @@ class GSRL:
     def _new_episode(self, obs: np.ndarray) -> None:
         self.traj_obs: list[np.ndarray] = [obs]
         self.traj_act: list[int] = []
-        self.pending_norm: list[np.ndarray] = [obs]
 
     def act(self, obs: np.ndarray) -> int:
         """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy."""
@@ -132,42 +138,48 @@ class GSRL:
         obs, _, terminated, truncated, _ = self.env.step(action)
         self.traj_obs.append(obs)
         self.traj_act.append(action)
-        self.pending_norm.append(obs)
         self.env_steps += 1
         t = len(self.traj_act)
         if t >= self.lookahead:
-            self._store_window(t - self.lookahead, t)
+            self._complete_window(t - self.lookahead, t)
         if terminated or truncated:
             for s in range(max(0, t - self.lookahead + 1), t):
-                self._store_window(s, t)
+                self._complete_window(s, t)
             self.episodes += 1
             obs, _ = self.env.reset()
             self._new_episode(obs)
         if self.s.target_network == "hard" and self.env_steps % self.s.target_update_every == 0:
             self.target_mu.load_state_dict(self.translator.mu.state_dict())
-        if self.buffer.size >= self.s.learning_starts and self.env_steps % self.s.train_freq == 0:
-            self._flush_norm()
-            for _ in range(self.s.gradient_steps):
-                self.update()
+        if self.env_steps % self.s.train_freq == 0:
+            self.flush()
+            if self.buffer.size >= self.s.learning_starts:
+                for _ in range(self.s.gradient_steps):
+                    self.update()
 
-    def _flush_norm(self) -> None:
-        if self.pending_norm:
-            self.translator.input_norm.update(torch.from_numpy(np.stack(self.pending_norm)))
-            self.pending_norm = []
-
-    def _store_window(self, s: int, end: int) -> None:
-        """Window from start s to real step ``end`` (exclusive of later steps)."""
-        actions = np.asarray(self.traj_act[s:end], np.int64)
+    def _complete_window(self, s: int, end: int) -> None:
+        """Queue the window from start s whose real steps end at ``end`` (never past an episode)."""
         future = np.stack(self.traj_obs[s + 1 : end + 1])
-        start = self.traj_obs[s]
+        self.pending.append((self.traj_obs[s], np.asarray(self.traj_act[s:end]), future, end - s))
+
+    def flush(self) -> None:
+        """Move queued windows into the buffer: one norm update and one batched target rollout."""
+        if not self.pending:
+            return
+        n, lam = len(self.pending), self.lookahead
+        new_dim = self.pending[0][0].shape[0]
+        start = np.stack([w[0] for w in self.pending])
+        actions = np.zeros((n, lam), np.int64)
+        future = np.zeros((n, lam, new_dim), np.float32)
+        length = np.array([w[3] for w in self.pending])
+        for i, (_, a, f, k) in enumerate(self.pending):
+            actions[i, :k], future[i, :k] = a, f
+        self.pending = []
+        self.translator.input_norm.update(torch.from_numpy(start))
         targets = None
         if self.buffer.targets is not None:
-            self._flush_norm()
-            pad = np.zeros(self.lookahead, np.int64)
-            pad[: len(actions)] = actions
-            targets = self.targets(torch.from_numpy(start[None]), torch.from_numpy(pad[None]))
-            targets = targets[:, 0].numpy()
-        self.buffer.add(start, actions, future, targets)
+            targets = self.targets(torch.from_numpy(start), torch.from_numpy(actions))
+            targets = targets.transpose(0, 1).numpy()
+        self.buffer.add(start, actions, future, length, targets)
 
     # ---------------------------------------------------------------- learning
     @torch.no_grad()
@@ -175,35 +187,30 @@ class GSRL:
         """ô for every member: f^k(μ̄(o⁺_s), a_s..), k = 1..λ, normalised old units (P, B, λ, d)."""
         tr = self.translator
         members, batch = tr.members, start.shape[0]
-        x0 = tr.to_old(self.target_mu(tr._members_view(tr.standardise(start))))
+        x0 = tr.to_old(self.target_mu(tr.standardise(start)))
         future = rollout(self.forward_model, x0.reshape(members * batch, -1),
                          actions.repeat(members, 1))
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
     def update(self) -> None:
-        """One gradient step of equation 9 on a sampled batch of windows, all members at once."""
+        """One gradient step of equation 9 on sampled target pairs, all members at once."""
         buf, tr = self.buffer, self.translator
-        idx = self.rng.integers(0, buf.size, self.s.batch_size)
-        start = torch.from_numpy(buf.start[idx])
-        actions = torch.from_numpy(buf.actions[idx])
-        future = torch.from_numpy(buf.future[idx])
-        mask = torch.from_numpy(buf.mask[idx]).to(torch.float32)
+        idx, k = buf.sample(self.rng, self.s.batch_size)
+        obs_plus = torch.from_numpy(buf.future[idx, k])  # (B, d⁺): o⁺_{s+k+1}
         if buf.targets is None:
-            target = self.targets(start, actions)
+            horizon = int(k.max()) + 1
+            all_k = self.targets(torch.from_numpy(buf.start[idx]),
+                                 torch.from_numpy(buf.actions[idx, :horizon]))
+            target = all_k[:, torch.arange(len(idx)), torch.from_numpy(k)]
         else:
-            target = torch.from_numpy(buf.targets[idx]).transpose(0, 1)
-        batch, lam, new_dim = future.shape
-        flat = future.reshape(batch * lam, new_dim)
-        y = tr.encode(flat)  # (P, B·λ, d)
-        recon = tr.decode(y)
+            target = torch.from_numpy(buf.targets[idx, :, k]).transpose(0, 1)  # (P, B, d)
+        y = tr.encode(obs_plus)  # (P, B, d)
         d = self.s.huber_delta
-        trans = nn.functional.huber_loss(y, target.reshape(tr.members, batch * lam, -1),
-                                         delta=d, reduction="none").mean(-1)
-        rec = nn.functional.huber_loss(recon, tr.standardise(flat).expand_as(recon), delta=d,
-                                       reduction="none").mean(-1)
-        weight = mask.reshape(1, -1) / mask.sum()
-        trans, rec = (trans * weight).sum(1), (rec * weight).sum(1)  # (P,)
-        total = trans + self.beta * rec
+        trans = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean((1, 2))
+        recon = tr.decode(y)
+        rec = nn.functional.huber_loss(recon, tr.standardise(obs_plus).expand_as(recon),
+                                       delta=d, reduction="none").mean((1, 2))
+        total = trans + self.beta * rec  # (P,)
         loss = total.sum()
         if not torch.isfinite(loss):
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
@@ -215,10 +222,11 @@ class GSRL:
             with torch.no_grad():
                 torch._foreach_lerp_(list(self.target_mu.parameters()),
                                      list(tr.mu.parameters()), self.s.tau)
-        self._select(total.detach())
-        trans, rec = trans.detach(), rec.detach()
+        total = total.detach()
+        self._select(total)
         self.last_losses = {"loss/translation": float(trans[self.selected]),
-                            "loss/reconstruction": float(rec[self.selected])}
+                            "loss/reconstruction": float(rec[self.selected]),
+                            "loss/total": float(total[self.selected])}
 
     def _select(self, total: torch.Tensor) -> None:
         """Act with the member whose running self-supervised loss is lowest."""

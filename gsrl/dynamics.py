@@ -41,6 +41,20 @@ class MountainCarOracle:
         velocity = torch.where((position <= self.min_position) & (velocity < 0), 0.0, velocity)
         return torch.stack([position, velocity], dim=-1)
 
+    def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The same equations for λ steps in numpy: ~10x fewer microseconds per tiny op than torch."""
+        position = start[:, 0].numpy().astype(np.float64)
+        velocity = start[:, 1].numpy().astype(np.float64)
+        push = (actions.numpy() - 1) * self.force
+        out = np.empty((*actions.shape, 2), dtype=np.float64)
+        for k in range(actions.shape[1]):
+            velocity = velocity + push[:, k] - self.gravity * np.cos(3 * position)
+            np.clip(velocity, -self.max_speed, self.max_speed, out=velocity)
+            position = np.clip(position + velocity, self.min_position, self.max_position)
+            velocity[(position <= self.min_position) & (velocity < 0)] = 0.0
+            out[:, k, 0], out[:, k, 1] = position, velocity
+        return torch.from_numpy(out).to(start.dtype)
+
 
 ORACLES = {"MountainCar-v0": MountainCarOracle}
 
@@ -175,6 +189,8 @@ def lookahead_windows(data: Transitions, lookahead: int) -> tuple[np.ndarray, np
 @torch.no_grad()
 def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Roll f from ``start`` (B, d) through ``actions`` (B, λ): predictions (B, λ, d)."""
+    if hasattr(model, "rollout"):
+        return model.rollout(start, actions)
     preds = []
     obs = start
     for k in range(actions.shape[1]):

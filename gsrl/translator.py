@@ -35,6 +35,9 @@ class PopulationMLP(nn.Module):
                 self.b2[p].zero_()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (N, d_in) shared by all members, or (P, N, d_in) one batch per member."""
+        if x.dim() == 2:
+            x = x.expand(self.w1.shape[0], *x.shape)
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
         return torch.baddbmm(self.b2, h, self.w2)
 
@@ -89,12 +92,9 @@ class Translator(nn.Module):
         """The translator's (and decoder target's) view of o⁺."""
         return self.input_norm(obs_plus) if self.normalise_input else obs_plus
 
-    def _members_view(self, x: torch.Tensor) -> torch.Tensor:
-        return x.expand(self.members, *x.shape) if x.dim() == 2 else x
-
     def encode(self, obs_plus: torch.Tensor) -> torch.Tensor:
         """μ in normalised old units: (N, d⁺) or (P, N, d⁺) -> (P, N, d)."""
-        return self.mu(self._members_view(self.standardise(obs_plus)))
+        return self.mu(self.standardise(obs_plus))
 
     def decode(self, y: torch.Tensor) -> torch.Tensor:
         """μ⁻¹ from normalised old units back to standardised o⁺."""

@@ -1,0 +1,139 @@
+"""Recovery benchmark: success rate, steps to recovery and throughput per configuration over seeds.
+
+    python -m gsrl.bench                       # the issue's grid: {heuristic, dqn} × {oracle, learned}
+    python -m gsrl.bench --policies heuristic --forward-models oracle --seeds 10 -o adaptation.tau=0.02
+
+Prints a markdown table and writes ``bench.json`` (and every job's outputs) under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+def compose(overrides: list[str]):
+    """The same config ``launch.py`` would build for these overrides."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from gsrl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return hydra_compose("config", overrides=overrides)
+
+
+def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
+    """One benchmark job in a worker process (one torch thread)."""
+    import torch
+
+    from gsrl.pipeline import run
+
+    torch.set_num_threads(1)
+    summary = run(compose(overrides), output_dir=output_dir)
+    summary.pop("config", None)
+    return summary
+
+
+def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success rate, median/IQR steps to recovery, throughput over a configuration's seeds."""
+    steps = np.array([s["steps_to_recovery"] for s in summaries if s["steps_to_recovery"]
+                      is not None], dtype=float)
+    q = np.percentile(steps, [25, 50, 75]) if len(steps) else [None] * 3
+    return {
+        "seeds": len(summaries),
+        "recovered_at_end": int(sum(bool(s["recovered_at_end"]) for s in summaries)),
+        "ever_recovered": len(steps),
+        "median_steps_to_recovery": None if q[1] is None else float(q[1]),
+        "iqr_steps_to_recovery": None if q[0] is None else [float(q[0]), float(q[2])],
+        "median_env_steps_per_s": float(np.median([s["env_steps_per_s"] for s in summaries])),
+        "median_wall_s": float(np.median([s["wall_s"] for s in summaries])),
+        "final_return_mean": float(np.mean([s["final_return"] for s in summaries])),
+        "source_return": float(np.mean([s["source_return"] for s in summaries])),
+    }
+
+
+def table(results: dict[str, dict[str, Any]]) -> str:
+    """Markdown table of the aggregated figures, one row per configuration."""
+    lines = ["| configuration | recovered at end | median steps to recovery (IQR) | env steps/s "
+             "| final return (source) | wall s/job |", "|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        iqr = r["iqr_steps_to_recovery"]
+        med = "never" if r["median_steps_to_recovery"] is None else (
+            f"{r['median_steps_to_recovery']:.0f} ({iqr[0]:.0f}–{iqr[1]:.0f})")
+        lines.append(f"| {name} | {r['recovered_at_end']}/{r['seeds']} | {med} | "
+                     f"{r['median_env_steps_per_s']:.0f} | {r['final_return_mean']:.1f} "
+                     f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policies", nargs="+", default=["heuristic", "dqn"])
+    parser.add_argument("--forward-models", nargs="+", default=["oracle", "learned"])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--eval-every", type=int, default=250)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("-o", "--override", action="append", default=[],
+                        help="extra Hydra override for every job (repeatable)")
+    parser.add_argument("--out", default="bench_results")
+    args = parser.parse_args(argv)
+
+    out = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    out.mkdir(parents=True, exist_ok=True)
+    base = [f"steps={args.steps}", f"eval_every={args.eval_every}", "logger=none",
+            "threads=1", "perturbation=swap_scale", "lookahead=10", "beta=1", *args.override]
+    configs = {f"{p}+{f}": [f"policy={p}", f"forward_model={f}"]
+               for p in args.policies for f in args.forward_models}
+    # Build each configuration's cached policy and forward model once, before the parallel jobs.
+    for overrides in configs.values():
+        compose_and_warm(base + overrides)
+    started = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as pool:
+        futures = {(name, seed): pool.submit(run_job, base + overrides + [f"seed={seed}"],
+                                             str(out / name / f"seed{seed}"))
+                   for name, overrides in configs.items() for seed in range(args.seeds)}
+        summaries = {name: [futures[(name, s)].result() for s in range(args.seeds)]
+                     for name in configs}
+    results = {name: aggregate(s) for name, s in summaries.items()}
+    report = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+              "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+              "workers": args.workers, "base_overrides": base, "total_wall_s":
+              time.perf_counter() - started, "results": results,
+              "per_seed": {n: [{k: s[k] for k in ("steps_to_recovery", "recovered_at_end",
+                                                  "final_return", "final_agreement")}
+                               for s in v] for n, v in summaries.items()}}
+    (out / "bench.json").write_text(json.dumps(report, indent=2))
+    print(table(results))
+    print(f"\n{args.seeds} seeds × {len(configs)} configurations in "
+          f"{report['total_wall_s']:.0f} s with {args.workers} workers; details: {out/'bench.json'}")
+    return report
+
+
+def compose_and_warm(overrides: list[str]) -> None:
+    """Train/cache the configuration's policy and forward model in this process."""
+    from hydra.utils import instantiate
+
+    from gsrl.pipeline import build_policy, policy_cache_key
+
+    cfg = compose(overrides)
+    policy = build_policy(cfg)
+    instantiate(cfg.forward_model)(policy=policy, policy_key=policy_cache_key(cfg),
+                                   cache_dir=cfg.cache_dir)
+
+
+if __name__ == "__main__":
+    main()

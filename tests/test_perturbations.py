@@ -1,0 +1,175 @@
+"""Perturbations g⁺ = p ∘ g and the observation wrapper that applies them."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from gsrl.config import ConfigError
+from gsrl.envs import make_env
+from gsrl.perturbations import Custom, Identity, Linear, PerturbationWrapper
+
+SWAP = [[0.0, 2.0], [0.5, 0.0]]
+ENV = "MountainCar-v0"
+
+
+def _perturbations():
+    return {
+        "identity": Identity(),
+        "swap_scale": Linear(SWAP, [0.0, 0.0]),
+        "custom": Custom("custom_perturbations.three_features"),
+    }
+
+
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
+@pytest.mark.parametrize("name", ["identity", "swap_scale", "custom"])
+@pytest.mark.parametrize("full_state_init", [False, True])
+def test_wrapped_env_passes_gymnasium_checker(name, full_state_init):
+    """Every shipped perturbation yields an env that gymnasium's own checker accepts.
+
+    The close check re-creates the env from ``env.spec``; that is tested on its own below.
+    """
+    env = make_env(ENV, _perturbations()[name], full_state_init=full_state_init)
+    check_env(env, skip_render_check=True, skip_close_check=True)
+    env.close()
+
+
+@pytest.mark.parametrize("full_state_init", [False, True])
+def test_wrapped_env_can_be_recreated_from_its_spec(full_state_init):
+    """gym.make(env.spec) (used by check_env, vector envs, SB3) rebuilds the same perturbed env."""
+    env = make_env(ENV, Linear(SWAP), full_state_init=full_state_init)
+    again = gym.make(env.spec)
+    assert again.observation_space == env.observation_space
+    np.testing.assert_array_equal(again.reset(seed=7)[0], env.reset(seed=7)[0])
+
+
+@pytest.mark.parametrize("name, dim", [("identity", 2), ("swap_scale", 2), ("custom", 3)])
+def test_observations_are_float32_and_inside_the_declared_space(name, dim):
+    """Observations are float32, of the inferred shape, and contained in observation_space."""
+    env = make_env(ENV, _perturbations()[name], full_state_init=True)
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Box)
+    assert space.dtype == np.float32 and space.shape == (dim,)
+    obs, _ = env.reset(seed=3)
+    env.action_space.seed(3)
+    for _ in range(300):
+        assert obs.dtype == np.float32 and obs.shape == (dim,)
+        assert space.contains(obs), obs
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+
+
+def test_custom_infers_shape_from_the_function():
+    """A user function returning 3 values gives a 3-D Box with unknown (infinite) bounds."""
+    env = make_env(ENV, Custom("custom_perturbations.three_features"))
+    assert env.observation_space.shape == (3,)
+    assert np.all(np.isinf(env.observation_space.low)) and np.all(env.observation_space.low < 0)
+    assert np.all(np.isinf(env.observation_space.high)) and np.all(env.observation_space.high > 0)
+    obs, _ = env.reset(seed=0)
+    state = env.unwrapped.state
+    np.testing.assert_allclose(
+        obs, [10 * state[1], state[0], state[0] * state[1]], rtol=1e-6, atol=1e-7
+    )
+
+
+def test_swap_scale_maps_position_velocity_as_in_the_paper():
+    """swap_scale is [position, velocity] -> [2·velocity, position/2], in float32."""
+    p = Linear(SWAP)
+    obs = np.array([[-0.5, 0.03], [0.4, -0.07]], dtype=np.float32)
+    out = p(obs)
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out, np.array([[0.06, -0.25], [-0.14, 0.2]], np.float32))
+    np.testing.assert_array_equal(p(obs[0]), out[0])
+
+
+def test_linear_bounds_are_the_exact_image_of_the_box():
+    """Interval arithmetic gives bounds that contain every image and are attained at corners."""
+    rng = np.random.default_rng(0)
+    matrix = [[1.0, -2.0], [0.5, 3.0], [-1.0, 0.0]]
+    p = Linear(matrix, [0.1, -0.2, 0.3])
+    low, high = np.array([-1.2, -0.07]), np.array([0.6, 0.07])
+    new_low, new_high = p.bounds(low, high)
+    pts = rng.uniform(low, high, size=(2000, 2))
+    imgs = np.asarray(pts @ np.asarray(matrix).T + p.offset)
+    assert np.all(imgs >= new_low - 1e-12) and np.all(imgs <= new_high + 1e-12)
+    corners = np.array([[x, y] for x in (low[0], high[0]) for y in (low[1], high[1])])
+    corner_imgs = corners @ np.asarray(matrix).T + p.offset
+    np.testing.assert_allclose(corner_imgs.min(0), new_low)
+    np.testing.assert_allclose(corner_imgs.max(0), new_high)
+
+
+def test_identity_keeps_values_and_bounds():
+    """The control perturbation changes nothing but the dtype."""
+    env = make_env(ENV, Identity())
+    base = make_env(ENV)
+    np.testing.assert_array_equal(env.observation_space.low, base.observation_space.low)
+    np.testing.assert_array_equal(env.observation_space.high, base.observation_space.high)
+    np.testing.assert_array_equal(env.reset(seed=5)[0], base.reset(seed=5)[0])
+
+
+@pytest.mark.parametrize(
+    "matrix, offset, word",
+    [([1.0, 2.0], None, "matrix"), ([[1.0, 0.0], [0.0, 1.0]], [0.0], "offset")],
+)
+def test_linear_rejects_malformed_config(matrix, offset, word):
+    """A non-2-D matrix or an offset of the wrong length is a ConfigError naming the key."""
+    with pytest.raises(ConfigError, match=f"perturbation.{word}"):
+        Linear(matrix, offset)
+
+
+def test_linear_rejects_wrong_observation_width():
+    """A matrix whose columns do not match the observation is reported, not broadcast."""
+    with pytest.raises(ConfigError, match="columns"):
+        make_env(ENV, Linear([[1.0, 0.0, 0.0]]))
+
+
+def test_custom_applies_row_by_row_on_batches():
+    """Batched calls (evaluation grids) equal the row-wise results and keep leading dims."""
+    p = Custom("custom_perturbations.three_features")
+    batch = np.random.default_rng(1).uniform([-1.2, -0.07], [0.6, 0.07], (4, 5, 2))
+    out = p(batch)
+    assert out.shape == (4, 5, 3) and out.dtype == np.float32
+    np.testing.assert_array_equal(out[2, 3], p(batch[2, 3]))
+
+
+@pytest.mark.parametrize(
+    "path, match",
+    [
+        ("no_dots", "not importable"),
+        ("custom_perturbations.missing", "not importable"),
+        ("no_such_module_xyz.fn", "not importable"),
+        ("custom_perturbations.NOT_CALLABLE", "not callable"),
+    ],
+)
+def test_custom_rejects_bad_function_paths(path, match):
+    """A bad perturbation.fn is a one-line ConfigError naming the key."""
+    with pytest.raises(ConfigError, match=match) as info:
+        Custom(path)
+    assert "perturbation.fn" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_custom_reports_a_crashing_function():
+    """An exception inside the user's function becomes a ConfigError naming it."""
+    with pytest.raises(ConfigError, match="raised RuntimeError: sensor offline"):
+        make_env(ENV, Custom("custom_perturbations.raises"))
+
+
+def test_wrapper_rejects_a_shape_change_between_calls():
+    """An encoding whose length changes mid-episode is caught at the step it happens."""
+    env = make_env(ENV, Custom("custom_perturbations.changing_shape"), full_state_init=True)
+    with pytest.raises(ConfigError, match="shape must not change"):
+        obs, _ = env.reset(seed=0)
+        for _ in range(500):
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+
+
+def test_wrapper_rejects_non_box_spaces():
+    """Perturbations are defined on vector observations only."""
+    with pytest.raises(ConfigError, match="Box"):
+        PerturbationWrapper(gym.make("FrozenLake-v1"), Identity())
