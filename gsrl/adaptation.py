@@ -224,6 +224,7 @@ class GSRL:
                                      list(tr.mu.parameters()), self.s.tau)
         total = total.detach()
         self._select(total)
+        trans, rec = trans.detach(), rec.detach()
         self.last_losses = {"loss/translation": float(trans[self.selected]),
                             "loss/reconstruction": float(rec[self.selected]),
                             "loss/total": float(total[self.selected])}
