@@ -47,7 +47,10 @@ class AdaptationSettings:
     target_update_every: int = 500  # env steps between hard copies
     normalise_input: bool = True
     huber_delta: float = 1.0
-    selection_ema: float = 0.05  # weight of the newest loss in each member's running loss
+    selection_ema: float = 0.02  # weight of the newest loss in each member's running loss
+    selection_margin: float = 0.1  # switch acting member only if the new one is this much better
+    reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
+    reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
 
 
 class WindowBuffer:
@@ -114,6 +117,8 @@ class GSRL:
                                    store_targets=settings.targets == "stored")
         self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.running_loss = torch.full((members,), float("inf"))
+        self.member_age = torch.zeros(members, dtype=torch.long)
+        self.restarts = 0
         self.selected = 0
         self.env_steps = self.episodes = self.updates = 0
         self.last_losses: dict[str, float] = {}
@@ -230,8 +235,36 @@ class GSRL:
                             "loss/total": float(total[self.selected])}
 
     def _select(self, total: torch.Tensor) -> None:
-        """Act with the member whose running self-supervised loss is lowest."""
+        """Act with the member whose running self-supervised loss is lowest (with hysteresis)."""
         a = self.s.selection_ema
         fresh = torch.isinf(self.running_loss)
         self.running_loss = torch.where(fresh, total, (1 - a) * self.running_loss + a * total)
-        self.selected = int(torch.argmin(self.running_loss))
+        self.member_age += 1
+        best = int(torch.argmin(self.running_loss))
+        if self.running_loss[best] < (1 - self.s.selection_margin) * self.running_loss[self.selected]:
+            self.selected = best
+        if self.s.reinit_ratio > 0:
+            self._restart_stuck()
+
+    def _restart_stuck(self) -> None:
+        """Give members stuck far above the best loss a fresh start (judged by own losses only)."""
+        best = self.running_loss.min()
+        stuck = (self.running_loss > self.s.reinit_ratio * best) & (
+            self.member_age >= self.s.reinit_patience)
+        stuck[self.selected] = False
+        if not stuck.any():
+            return
+        tr = self.translator
+        tr.mu.reset_members(stuck)
+        tr.mu_inv.reset_members(stuck)
+        with torch.no_grad():
+            for target, online in zip(self.target_mu.parameters(), tr.mu.parameters()):
+                target[stuck] = online[stuck]
+        for p in tr.parameters():
+            state = self.optimiser.state.get(p, {})
+            for key in ("exp_avg", "exp_avg_sq"):
+                if key in state:
+                    state[key][stuck] = 0.0
+        self.running_loss[stuck] = float("inf")
+        self.member_age[stuck] = 0
+        self.restarts += int(stuck.sum())

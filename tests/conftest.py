@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -16,16 +17,6 @@ REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
 TESTS = Path(__file__).resolve().parent
 
-# Cheap defaults for anything that runs the pipeline: no training, no network, small evaluations.
-FAST = [
-    "policy=heuristic",
-    "forward_model=oracle",
-    "logger=none",
-    "eval.episodes=2",
-    "eval.grid=11",
-    "eval.policy_maps=1",
-]
-
 
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory, monkeypatch):
@@ -38,7 +29,7 @@ def _isolated_cache(tmp_path_factory, monkeypatch):
 
 @pytest.fixture
 def compose_cfg(tmp_path):
-    """compose_cfg(*overrides) -> the config launch.py would build, with cache_dir under tmp_path."""
+    """compose_cfg(*overrides) -> the config launch.py would build, cache_dir under tmp_path."""
     register_configs()
 
     def _compose(*overrides: str, cache: bool = True) -> DictConfig:
@@ -49,18 +40,22 @@ def compose_cfg(tmp_path):
     return _compose
 
 
-def subprocess_env(tmp_path: Path) -> dict[str, str]:
-    """Environment for launch.py subprocesses: isolated cache, silent offline wandb, test fns importable."""
+@pytest.fixture
+def launch(tmp_path):
+    """launch(*args) runs ``python launch.py *args`` in a subprocess, isolated environment."""
     env = dict(os.environ)
     env.update(
         GSRL_CACHE_DIR=str(tmp_path / "cache-env"),
         WANDB_SILENT="true",
         WANDB_MODE="offline",
-        PYTHONPATH=os.pathsep.join([str(TESTS), env.get("PYTHONPATH", "")]),
-        HYDRA_FULL_ERROR="0",
+        MPLBACKEND="Agg",
+        TQDM_DISABLE="1",
+        PYTHONPATH=os.pathsep.join(p for p in [str(TESTS), env.get("PYTHONPATH", "")] if p),
     )
-    return env
+    env.pop("HYDRA_FULL_ERROR", None)
 
+    def _launch(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, str(REPO / "launch.py"), *args], cwd=tmp_path,
+                              env=env, capture_output=True, text=True, timeout=timeout)
 
-def launch_cmd(*args: str) -> list[str]:
-    return [sys.executable, str(REPO / "launch.py"), *args]
+    return _launch

@@ -55,12 +55,12 @@ def test_max_episode_steps(limit, expected):
     """env.max_episode_steps=null keeps gymnasium's 200-step limit; an integer overrides it."""
     env = make_env(ENV, max_episode_steps=limit)
     env.reset(seed=0)
-    for t in range(1, 1000):
+    length, truncated = 0, False
+    while not truncated and length < 1000:
         _, _, terminated, truncated, _ = env.step(1)  # noop never reaches the goal from the valley
         assert not terminated
-        if truncated:
-            break
-    assert t == expected
+        length += 1
+    assert length == expected
 
 
 def test_old_observation_sees_through_the_perturbation():

@@ -16,4 +16,7 @@ tau: 1.0
 target_update_every: 500
 normalise_input: false
 huber_delta: 1.0
-selection_ema: 0.05
+selection_ema: 0.02
+selection_margin: 0.1
+reinit_ratio: 0.0
+reinit_patience: 1000

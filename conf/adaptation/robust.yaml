@@ -3,7 +3,7 @@
 _target_: gsrl.adaptation.AdaptationSettings
 population: 8
 hidden: 128
-lr: 0.001
+lr: 0.003
 batch_size: 64
 buffer_size: 10000
 learning_starts: 200
@@ -16,4 +16,7 @@ tau: 0.01
 target_update_every: 500
 normalise_input: true
 huber_delta: 1.0
-selection_ema: 0.05
+selection_ema: 0.02
+selection_margin: 0.1
+reinit_ratio: 2.0
+reinit_patience: 1000

@@ -1,0 +1,243 @@
+"""The GSRL loop: λ-step windows, target generation, member selection, input statistics."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from gsrl.adaptation import GSRL, AdaptationSettings, Diverged
+from gsrl.dynamics import MountainCarOracle, rollout
+from gsrl.envs import env_spec, make_env
+from gsrl.perturbations import Identity, Linear
+from gsrl.policies import MountainCarHeuristic
+from gsrl.translator import Translator
+
+ENV = "MountainCar-v0"
+SPEC = env_spec(ENV)
+PERTURBATIONS = {"identity": Identity, "swap_scale": lambda: Linear([[0.0, 2.0], [0.5, 0.0]])}
+
+
+class Recorder(gym.Wrapper):
+    """Pass-through wrapper that keeps every episode's observations and actions."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.episodes: list[dict] = []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.episodes.append({"obs": [obs.copy()], "actions": [], "ended": False})
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        episode = self.episodes[-1]
+        episode["obs"].append(obs.copy())
+        episode["actions"].append(int(action))
+        episode["ended"] = terminated or truncated
+        return obs, reward, terminated, truncated, info
+
+
+def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False,
+               **settings) -> GSRL:
+    env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
+    if record:
+        env = Recorder(env)
+    old = make_env(ENV).observation_space
+    s = AdaptationSettings(**{"population": 2, "learning_starts": 50, "buffer_size": 10_000,
+                              **settings})
+    torch.manual_seed(seed)
+    translator = Translator(env.observation_space.shape[0], torch.as_tensor(old.low),
+                            torch.as_tensor(old.high), hidden=s.hidden, members=s.population,
+                            normalise_input=s.normalise_input)
+    return GSRL(env, MountainCarHeuristic(), MountainCarOracle(), translator, s, lookahead,
+                beta=1.0, seed=seed)
+
+
+def replay(perturbation: str, max_steps: int, seed: int, episodes: list[dict]):
+    """Re-run the recorded actions in a fresh env: per episode (obs, hidden states, ended)."""
+    env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
+    out = []
+    obs, _ = env.reset(seed=seed)
+    for k, rec in enumerate(episodes):
+        if k:
+            obs, _ = env.reset()
+        seen, hidden, ended = [obs], [SPEC.get_state(env).copy()], False
+        for a in rec["actions"]:
+            obs, _, terminated, truncated, _ = env.step(a)
+            seen.append(obs)
+            hidden.append(SPEC.get_state(env).copy())
+            ended = terminated or truncated
+        out.append((np.array(seen), np.array(hidden), ended))
+    return out
+
+
+def window_masks(buf) -> np.ndarray:
+    """(size, λ) bool: which steps of each stored window are real (the buffer stores lengths)."""
+    if hasattr(buf, "mask"):
+        return buf.mask[: buf.size]
+    return np.arange(buf.actions.shape[1])[None] < buf.length[: buf.size, None]
+
+
+def expected_windows(episodes, lookahead: int):
+    """(start index, real steps) of every window, in the order the docstring promises."""
+    windows = []
+    for e, (obs, _, ended) in enumerate(episodes):
+        t_end = len(obs) - 1
+        for t in range(1, t_end + 1):
+            if t >= lookahead:
+                windows.append((e, t - lookahead, lookahead))
+            if ended and t == t_end:
+                windows += [(e, s, t - s) for s in range(max(0, t - lookahead + 1), t)]
+    return windows
+
+
+@pytest.mark.parametrize("perturbation", ["identity", "swap_scale"])
+def test_windows_are_true_futures_that_stop_at_episode_ends(perturbation):
+    """Every stored window is a real λ-step future of its start, masked after the episode ends."""
+    lookahead, max_steps, seed = 5, 30, 3
+    agent = make_agent(perturbation, lookahead, max_steps, seed, record=True)
+    for _ in range(400):
+        agent.step()
+    assert agent.episodes >= 10 and agent.updates > 0
+    episodes = replay(perturbation, max_steps, seed, agent.env.episodes)
+    for rec, (obs, _, ended) in zip(agent.env.episodes, episodes, strict=True):
+        np.testing.assert_array_equal(np.array(rec["obs"]), obs)  # the replay is the same world
+        assert ended == rec["ended"]
+    windows = expected_windows(episodes, lookahead)
+    buf = agent.buffer
+    assert buf.size == len(windows)
+    masks = window_masks(buf)
+    partial = 0
+    perturb = PERTURBATIONS[perturbation]()
+    oracle = MountainCarOracle()
+    for i, (e, s, k) in enumerate(windows):
+        obs, hidden, _ = episodes[e]
+        actions = np.array(agent.env.episodes[e]["actions"])
+        np.testing.assert_array_equal(buf.start[i], obs[s])
+        np.testing.assert_array_equal(masks[i], np.arange(lookahead) < k)
+        np.testing.assert_array_equal(buf.actions[i, :k], actions[s : s + k])
+        np.testing.assert_array_equal(buf.future[i, :k], obs[s + 1 : s + 1 + k])
+        assert np.all(buf.future[i, k:] == 0) and np.all(buf.actions[i, k:] == 0)
+        # the true dynamics from the TRUE start state reproduce the stored observations
+        true_start = torch.tensor(hidden[s][None])
+        pred = rollout(oracle, true_start, torch.tensor(buf.actions[i : i + 1, :k]))[0].numpy()
+        np.testing.assert_allclose(perturb(pred), buf.future[i, :k], rtol=1e-6, atol=1e-7)
+        partial += k < lookahead
+    assert partial >= 4 * (lookahead - 1)  # many episode ends were exercised
+
+
+def test_windows_with_lookahead_longer_than_episodes():
+    """λ larger than an episode yields only masked windows, one per real start."""
+    agent = make_agent(lookahead=12, max_steps=8, learning_starts=10_000, record=True)
+    while agent.episodes < 5:
+        agent.step()
+    assert agent.buffer.size == agent.env_steps  # every real start has exactly one window
+    lengths = [len(e["actions"]) for e in agent.env.episodes[:5]]
+    expected = np.concatenate([np.arange(t, 0, -1) for t in lengths])
+    np.testing.assert_array_equal(window_masks(agent.buffer).sum(1), expected)
+
+
+def test_targets_are_forward_model_rollouts_from_translated_starts():
+    """ô = f^k(μ(o⁺_s)) in normalised old units, for every member (target network off)."""
+    agent = make_agent("swap_scale", lookahead=4, target_network="off", population=3)
+    for _ in range(120):
+        agent.step()
+    tr = agent.translator
+    start = torch.from_numpy(agent.buffer.start[:32])
+    actions = torch.from_numpy(agent.buffer.actions[:32])
+    targets = agent.targets(start, actions)
+    assert targets.shape == (3, 32, 4, 2)
+    for m in range(3):
+        expected = tr.to_normalised(rollout(agent.forward_model, tr.translate(start, m), actions))
+        torch.testing.assert_close(targets[m], expected, rtol=1e-5, atol=1e-5)
+
+
+def test_targets_use_the_polyak_target_translator():
+    """With target_network=polyak, targets come from the slowly moving copy μ̄, not from μ."""
+    agent = make_agent("swap_scale", lookahead=3, target_network="polyak", tau=0.05)
+    for _ in range(150):
+        agent.step()
+    assert agent.updates > 50
+    tr = agent.translator
+    for p_mu, p_target in zip(tr.mu.parameters(), agent.target_mu.parameters(), strict=True):
+        assert not torch.equal(p_mu, p_target) and not p_target.requires_grad
+    start = torch.from_numpy(agent.buffer.start[:16])
+    actions = torch.from_numpy(agent.buffer.actions[:16])
+    x0 = tr.to_old(agent.target_mu(tr.standardise(start).expand(tr.members, -1, -1)))
+    expected = tr.to_normalised(rollout(agent.forward_model, x0[1], actions))
+    torch.testing.assert_close(agent.targets(start, actions)[1], expected)
+
+
+def test_stored_targets_are_computed_at_insertion():
+    """The paper's mode stores each window's targets, equal to recomputing them unchanged."""
+    agent = make_agent(lookahead=4, targets="stored", target_network="hard", normalise_input=False,
+                       learning_starts=10_000)
+    for _ in range(100):
+        agent.step()
+    buf = agent.buffer
+    assert buf.targets is not None and buf.targets.shape[1:] == (2, 4, 2)
+    n = buf.size
+    recomputed = agent.targets(torch.from_numpy(buf.start[:n]), torch.from_numpy(buf.actions[:n]))
+    torch.testing.assert_close(torch.from_numpy(buf.targets[:n]), recomputed.transpose(0, 1))
+
+
+def test_selection_picks_lowest_running_loss():
+    """_select keeps an EMA of each member's loss and acts with the argmin."""
+    agent = make_agent(population=3, selection_ema=0.5, learning_starts=10_000)
+    agent._select(torch.tensor([3.0, 1.0, 2.0]))
+    torch.testing.assert_close(agent.running_loss, torch.tensor([3.0, 1.0, 2.0]))
+    assert agent.selected == 1
+    agent._select(torch.tensor([0.0, 5.0, 2.0]))  # EMA: [1.5, 3.0, 2.0]
+    torch.testing.assert_close(agent.running_loss, torch.tensor([1.5, 3.0, 2.0]))
+    assert agent.selected == 0
+    agent._select(torch.tensor([4.0, 0.0, 2.0]))  # EMA: [2.75, 1.5, 2.0]
+    assert agent.selected == 1
+
+
+def test_updates_select_the_member_with_lowest_running_loss():
+    """During training, the acting member is always the argmin of the running losses."""
+    agent = make_agent(population=4)
+    for _ in range(150):
+        agent.step()
+        if agent.updates:
+            assert agent.selected == int(torch.argmin(agent.running_loss))
+    assert torch.isfinite(agent.running_loss).all()
+    assert {"loss/translation", "loss/reconstruction"} <= set(agent.last_losses)
+
+
+def test_acting_uses_the_selected_member():
+    """a_t = π(μ_selected(o⁺_t)) when ε = 0."""
+    agent = make_agent("swap_scale", population=3, epsilon=0.0, learning_starts=10_000)
+    obs = np.random.default_rng(0).uniform([-0.14, -0.6], [0.14, 0.3], (50, 2)).astype(np.float32)
+    for member in range(3):
+        agent.selected = member
+        want = MountainCarHeuristic().act(agent.translator.translate(torch.from_numpy(obs), member))
+        got = [agent.act(o) for o in obs]
+        np.testing.assert_array_equal(got, want.numpy())
+
+
+def test_input_statistics_cover_all_stored_windows():
+    """The running o⁺ statistics include every stored window's start, also before learning."""
+    agent = make_agent("swap_scale", learning_starts=100, max_steps=30)
+    for _ in range(150):
+        agent.step()
+    assert agent.updates > 0 and agent.episodes >= 4
+    buf, norm = agent.buffer, agent.translator.input_norm
+    assert float(norm.count) == buf.size
+    starts = buf.start[: buf.size].astype(np.float64)
+    np.testing.assert_allclose(norm.mean.numpy(), starts.mean(0), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(norm.var.numpy(), starts.var(0), rtol=1e-3, atol=1e-8)
+
+
+def test_non_finite_loss_raises_diverged():
+    """A NaN in the translator stops the run with Diverged instead of training on garbage."""
+    agent = make_agent(learning_starts=10_000)
+    for _ in range(40):
+        agent.step()
+    with torch.no_grad():
+        agent.translator.mu.w2.fill_(float("nan"))
+    with pytest.raises(Diverged, match="non-finite loss"):
+        agent.update()

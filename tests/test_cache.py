@@ -1,0 +1,106 @@
+"""Content-addressed artifact cache: build once, atomic, keyed by exactly the config."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+from pathlib import Path
+
+import pytest
+
+from gsrl.cache import cached_artifact, config_hash, writable_dir
+from gsrl.config import ConfigError
+
+
+class CountingBuild:
+    """A build function that writes a file and counts its calls."""
+
+    def __init__(self, content: str = "artifact"):
+        self.calls = 0
+        self.content = content
+
+    def __call__(self, path: Path) -> None:
+        self.calls += 1
+        path.write_text(self.content)
+
+
+def test_builds_once_then_reuses(tmp_path):
+    """The second request for the same key returns the same file without building."""
+    build = CountingBuild()
+    key = {"env_id": "MountainCar-v0", "seed": 0}
+    first = cached_artifact(tmp_path, "policy", key, "model.zip", build)
+    second = cached_artifact(tmp_path, "policy", dict(reversed(list(key.items()))), "model.zip",
+                             build)
+    assert build.calls == 1
+    assert first == second and first.read_text() == "artifact"
+    assert first.parent.parent == tmp_path / "policy"
+    assert json.loads((first.parent / "key.json").read_text()) == key
+
+
+def test_different_keys_get_different_dirs(tmp_path):
+    """Any change to the key (even nested) is a different artifact."""
+    build = CountingBuild()
+    a = cached_artifact(tmp_path, "fm", {"lr": 1e-3, "net": [256, 256]}, "m.pt", build)
+    b = cached_artifact(tmp_path, "fm", {"lr": 1e-3, "net": [256, 128]}, "m.pt", build)
+    c = cached_artifact(tmp_path, "fm", {"lr": 2e-3, "net": [256, 256]}, "m.pt", build)
+    assert build.calls == 3
+    assert len({a.parent, b.parent, c.parent}) == 3
+
+
+def test_failed_build_leaves_nothing_and_can_be_retried(tmp_path):
+    """A build that raises leaves no final file or temp dir; the next call builds successfully."""
+    def broken(path: Path) -> None:
+        path.write_text("half")
+        raise RuntimeError("out of memory")
+
+    key = {"k": 1}
+    with pytest.raises(RuntimeError, match="out of memory"):
+        cached_artifact(tmp_path, "policy", key, "model.zip", broken)
+    root = tmp_path / "policy"
+    assert not (root / config_hash(key)).exists()
+    assert not [p for p in root.iterdir() if p.name.startswith(".tmp-")]
+    build = CountingBuild("good")
+    path = cached_artifact(tmp_path, "policy", key, "model.zip", build)
+    assert build.calls == 1 and path.read_text() == "good"
+
+
+def test_config_hash_is_stable_and_order_insensitive():
+    """The hash depends on content only, not on dict order; it is short and hex."""
+    h = config_hash({"a": 1, "b": {"c": [1, 2]}})
+    assert h == config_hash({"b": {"c": [1, 2]}, "a": 1})
+    assert h != config_hash({"a": 1, "b": {"c": [2, 1]}})
+    assert len(h) == 16 and int(h, 16) >= 0
+
+
+def test_unwritable_cache_dir_is_a_config_error(tmp_path):
+    """A cache_dir that cannot be created fails in one line naming the key."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(ConfigError, match="cache_dir=.*not writable"):
+        writable_dir(blocker / "sub", "cache_dir")
+    with pytest.raises(ConfigError, match="cache_dir"):
+        cached_artifact(blocker, "policy", {}, "x", CountingBuild())
+
+
+def _build_in_child(cache: str, log: str) -> None:
+    def build(path: Path) -> None:
+        with open(log, "a") as fh:
+            fh.write("built\n")
+        path.write_text("shared")
+
+    cached_artifact(cache, "policy", {"shared": True}, "model.zip", build)
+
+
+def test_parallel_jobs_build_once(tmp_path):
+    """Concurrent jobs asking for the same artifact build it exactly once (file lock)."""
+    ctx = mp.get_context("fork")
+    log = tmp_path / "builds.log"
+    procs = [ctx.Process(target=_build_in_child, args=(str(tmp_path / "c"), str(log)))
+             for _ in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert all(p.exitcode == 0 for p in procs)
+    assert log.read_text().count("built") == 1
+    assert list((tmp_path / "c" / "policy").glob("*/model.zip"))[0].read_text() == "shared"

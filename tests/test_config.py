@@ -1,0 +1,169 @@
+"""Hydra config tree: every option of every group composes, validates and (when cheap) builds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from gsrl.adaptation import AdaptationSettings
+from gsrl.config import ConfigError, validate
+from gsrl.dynamics import LearnedForwardModel, MountainCarOracle
+from gsrl.envs import make_env
+from gsrl.loggers import NullLogger, WandbLogger
+from gsrl.perturbations import Custom, Identity, Linear
+from gsrl.policies import MountainCarHeuristic, SB3Policy
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir())
+OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml"))]
+# options with mandatory (???) values, and what the test supplies for them
+REQUIRED = {
+    ("perturbation", "custom"): ["perturbation.fn=custom_perturbations.three_features"],
+    ("policy", "sb3"): ["policy.path=PLACEHOLDER"],
+}
+
+
+@pytest.fixture(scope="module")
+def sb3_zip(tmp_path_factory):
+    """A real (untrained) SB3 DQN for MountainCar, saved as a zip: cheap to make and to load."""
+    from stable_baselines3 import DQN
+
+    path = tmp_path_factory.mktemp("sb3") / "dqn.zip"
+    DQN("MlpPolicy", gym.make("MountainCar-v0"), device="cpu", learning_starts=0).save(path)
+    return path
+
+
+def test_every_group_has_options():
+    """The dynamic listing found the shipped groups, so the parametrisation below is not empty."""
+    assert {"env", "perturbation", "policy", "forward_model", "adaptation", "logger"} <= set(GROUPS)
+    assert len(OPTIONS) >= 12
+
+
+@pytest.mark.parametrize("group, option", OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
+def test_option_composes_and_validates(compose_cfg, sb3_zip, group, option):
+    """Each option composes with the defaults, resolves fully and passes validate()."""
+    extra = [o.replace("PLACEHOLDER", str(sb3_zip)) for o in REQUIRED.get((group, option), [])]
+    cfg = compose_cfg(f"{group}={option}", *extra)
+    OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    validate(cfg)
+    assert cfg.cache_dir != "~/.cache/gsrl"
+
+
+@pytest.mark.parametrize("option", ["custom", "identity", "swap_scale"])
+def test_perturbation_options_instantiate(compose_cfg, option):
+    """Every perturbation builds and turns an old observation into a float32 new one."""
+    cfg = compose_cfg(f"perturbation={option}", *REQUIRED.get(("perturbation", option), []))
+    p = instantiate(cfg.perturbation)
+    assert isinstance(p, {"custom": Custom, "identity": Identity, "swap_scale": Linear}[option])
+    out = p(np.array([-0.5, 0.01], np.float32))
+    assert out.dtype == np.float32 and out.ndim == 1
+    env = make_env(cfg.env.id, p, cfg.env.full_state_init, cfg.env.max_episode_steps)
+    assert env.observation_space.contains(env.reset(seed=0)[0])
+
+
+def test_swap_scale_is_the_papers_perturbation(compose_cfg):
+    """The default perturbation is [position, velocity] -> [2·velocity, position/2]."""
+    p = instantiate(compose_cfg().perturbation)
+    np.testing.assert_allclose(p(np.array([0.4, -0.02])), [-0.04, 0.2], rtol=1e-6)
+
+
+def test_heuristic_and_sb3_policies_instantiate(compose_cfg, sb3_zip):
+    """Cheap policies build from config and act greedily on a batch of old observations."""
+    import torch
+
+    obs = torch.tensor([[-0.5, 0.02], [-0.5, -0.02]])
+    heuristic = instantiate(compose_cfg("policy=heuristic").policy)
+    assert isinstance(heuristic, MountainCarHeuristic)
+    assert heuristic.act(obs).tolist() == [2, 0]
+    sb3 = instantiate(compose_cfg("policy=sb3", f"policy.path={sb3_zip}").policy)
+    assert isinstance(sb3, SB3Policy) and sb3.n_actions == 3
+    actions = sb3.act(obs)
+    assert actions.shape == (2,) and actions.dtype == torch.int64
+
+
+def test_dqn_policy_node_targets_the_cached_trainer(compose_cfg):
+    """policy=dqn points at the cached DQN trainer with the cache dir (not instantiated: trains)."""
+    cfg = compose_cfg("policy=dqn")
+    assert cfg.policy._target_ == "gsrl.policies.trained_dqn"
+    assert cfg.policy.cache_dir == cfg.cache_dir and cfg.policy.env_id == cfg.env.id
+
+
+def test_forward_model_options_instantiate(compose_cfg):
+    """oracle builds directly; learned trains and caches a model (tiny budget) under cache_dir."""
+    from pathlib import Path
+
+    oracle_cfg = compose_cfg("forward_model=oracle")
+    assert isinstance(instantiate(oracle_cfg.forward_model)(policy=None), MountainCarOracle)
+    cfg = compose_cfg("forward_model=learned", "forward_model.transitions=600",
+                      "forward_model.epochs=1", "forward_model.hidden=16")
+    model = instantiate(cfg.forward_model)(policy=MountainCarHeuristic(), policy_key={"h": 1})
+    assert isinstance(model, LearnedForwardModel)
+    assert len(list(Path(cfg.cache_dir).glob("forward_model/*/model.pt"))) == 1
+
+
+@pytest.mark.parametrize("option", ["paper", "robust"])
+def test_adaptation_options_instantiate(compose_cfg, option):
+    """Adaptation presets build AdaptationSettings with every field set from the yaml."""
+    cfg = compose_cfg(f"adaptation={option}")
+    settings = instantiate(cfg.adaptation)
+    assert isinstance(settings, AdaptationSettings)
+    yaml = OmegaConf.to_container(cfg.adaptation)
+    yaml.pop("_target_")
+    assert {k: getattr(settings, k) for k in yaml} == yaml
+
+
+@pytest.mark.parametrize("option, cls", [("none", NullLogger), ("wandb", WandbLogger)])
+def test_logger_options_instantiate(compose_cfg, option, cls):
+    """Loggers build without side effects; wandb defaults to offline."""
+    logger = instantiate(compose_cfg(f"logger={option}").logger)
+    assert type(logger) is cls
+    if cls is WandbLogger:
+        assert logger.settings["mode"] == "offline" and logger.run is None
+
+
+def test_missing_required_values_are_reported(compose_cfg):
+    """perturbation=custom without perturbation.fn cannot resolve: the key is named."""
+    from omegaconf.errors import MissingMandatoryValue
+
+    cfg = compose_cfg("perturbation=custom")
+    with pytest.raises(MissingMandatoryValue, match="fn"):
+        OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+
+
+def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
+    """Without an override, cache_dir comes from GSRL_CACHE_DIR (never the user's ~/.cache here)."""
+    monkeypatch.setenv("GSRL_CACHE_DIR", str(tmp_path / "from-env"))
+    cfg = compose_cfg(cache=False)
+    assert cfg.cache_dir == str(tmp_path / "from-env")
+    assert cfg.forward_model.cache_dir == cfg.cache_dir
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [("lookahead=0", "lookahead"), ("beta=-1", "beta"), ("steps=0", "steps"),
+     ("eval_every=0", "eval_every"), ("threads=0", "threads"), ("eval.episodes=0", "eval.episodes"),
+     ("eval.grid=1", "eval.grid"), ("adaptation.population=0", "adaptation.population"),
+     ("adaptation.lr=0", "adaptation.lr"), ("adaptation.epsilon=1.5", "adaptation.epsilon"),
+     ("adaptation.targets=later", "adaptation.targets"),
+     ("adaptation.target_network=soft", "adaptation.target_network"),
+     ("adaptation.tau=0", "adaptation.tau")],
+)
+def test_validate_rejects_bad_values_naming_the_key(compose_cfg, override, key):
+    """validate() raises a one-line ConfigError that starts with the offending key."""
+    cfg = compose_cfg("policy=heuristic", "forward_model=oracle", override)
+    with pytest.raises(ConfigError) as info:
+        validate(cfg)
+    message = str(info.value)
+    assert message.startswith(f"{key}=") and "\n" not in message
+
+
+def test_schema_rejects_wrong_types(compose_cfg):
+    """The structured schema catches a non-integer lookahead at composition time."""
+    with pytest.raises(Exception, match="lookahead"):
+        compose_cfg("lookahead=ten")

@@ -1,0 +1,180 @@
+"""Forward models: MountainCar oracle vs gymnasium, rollouts, data splits, the learned MLP."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from gsrl.config import ConfigError
+from gsrl.dynamics import (
+    MountainCarOracle,
+    Transitions,
+    collect_transitions,
+    forward_model_errors,
+    learned,
+    lookahead_windows,
+    oracle,
+    rollout,
+    split_by_episode,
+    train_forward_model,
+)
+from gsrl.policies import MountainCarHeuristic
+
+ENV = "MountainCar-v0"
+LOW, HIGH = np.array([-1.2, -0.07]), np.array([0.6, 0.07])
+HALF_RANGE = np.array([0.9, 0.07])
+
+
+def _random_env_transitions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(state, action, next state) from gymnasium itself, from uniformly random float64 states.
+
+    A quarter of the states are pressed against the left wall with negative velocity, so the
+    clamp-and-stop branch of the dynamics is exercised as often as the free motion.
+    """
+    rng = np.random.default_rng(seed)
+    env = gym.make(ENV).unwrapped
+    env.reset(seed=seed)
+    states = rng.uniform(LOW, HIGH, size=(n, 2))
+    wall = rng.random(n) < 0.25
+    states[wall, 0] = rng.uniform(-1.2, -1.15, wall.sum())
+    states[wall, 1] = rng.uniform(-0.07, 0.0, wall.sum())
+    actions = rng.integers(0, 3, n)
+    nxt = np.empty_like(states)
+    for i in range(n):
+        env.state = states[i].copy()
+        env.step(int(actions[i]))
+        nxt[i] = np.asarray(env.state, dtype=np.float64)
+    return states, actions, nxt
+
+
+def test_oracle_matches_gymnasium_step_by_step():
+    """One oracle call per state reproduces gymnasium's internal float64 state to 1e-9."""
+    states, actions, nxt = _random_env_transitions(3000, seed=0)
+    f = MountainCarOracle()
+    for i in range(0, 3000, 7):
+        pred = f(torch.tensor(states[i], dtype=torch.float64), torch.tensor(actions[i]))
+        np.testing.assert_allclose(pred.numpy(), nxt[i], rtol=0, atol=1e-9, err_msg=str(states[i]))
+
+
+def test_oracle_matches_gymnasium_batched():
+    """A single batched oracle call on thousands of states equals gymnasium's step for each."""
+    states, actions, nxt = _random_env_transitions(5000, seed=1)
+    pred = MountainCarOracle()(torch.tensor(states), torch.tensor(actions)).numpy()
+    assert pred.dtype == np.float64 and pred.shape == (5000, 2)
+    np.testing.assert_allclose(pred, nxt, rtol=0, atol=1e-9)
+    stopped = (nxt[:, 0] == -1.2) & (nxt[:, 1] == 0)
+    assert stopped.sum() > 100  # the wall branch really was tested
+
+
+def test_oracle_rollout_matches_gymnasium_trajectories():
+    """rollout(oracle) through λ actions follows gymnasium's own multi-step trajectory."""
+    rng = np.random.default_rng(2)
+    env = gym.make(ENV).unwrapped
+    env.reset(seed=2)
+    batch, lam = 200, 25
+    starts = rng.uniform(LOW, HIGH, size=(batch, 2))
+    actions = rng.integers(0, 3, size=(batch, lam))
+    truth = np.empty((batch, lam, 2))
+    for b in range(batch):
+        env.state = starts[b].copy()
+        for k in range(lam):
+            env.step(int(actions[b, k]))
+            truth[b, k] = env.state
+    pred = rollout(MountainCarOracle(), torch.tensor(starts), torch.tensor(actions))
+    assert pred.shape == (batch, lam, 2)
+    np.testing.assert_allclose(pred.numpy(), truth, rtol=0, atol=1e-9)
+
+
+def test_oracle_factory_rejects_envs_without_true_dynamics():
+    """forward_model=oracle on an env without an oracle is a one-line config error."""
+    with pytest.raises(ConfigError, match="env.id='CartPole-v1'"):
+        oracle("CartPole-v1")
+    assert isinstance(oracle(ENV), MountainCarOracle)
+
+
+def test_collect_transitions_are_consecutive_within_episodes():
+    """Each transition's next_obs is the following transition's obs, except across resets."""
+    data = collect_transitions(ENV, MountainCarHeuristic(), 1500, 0.3, 0, True)
+    assert data.obs.shape == (1500, 2) and data.next_obs.shape == (1500, 2)
+    same = data.episode[1:] == data.episode[:-1]
+    np.testing.assert_array_equal(data.next_obs[:-1][same], data.obs[1:][same])
+    assert np.all(np.diff(data.episode) >= 0) and data.episode.max() >= 2
+    # and the recorded transitions obey the true dynamics
+    pred = MountainCarOracle()(torch.tensor(data.obs, dtype=torch.float64),
+                               torch.tensor(data.actions)).numpy()
+    np.testing.assert_allclose(pred, data.next_obs, atol=1e-6)
+
+
+def _toy(episode_lengths: list[int]) -> Transitions:
+    episode = np.repeat(np.arange(len(episode_lengths)), episode_lengths)
+    n = len(episode)
+    obs = np.arange(2 * n, dtype=np.float32).reshape(n, 2)
+    return Transitions(obs, np.arange(n) % 3, obs + 1, episode)
+
+
+def test_lookahead_windows_never_cross_episodes():
+    """Validation windows are exactly the λ-runs that fit inside one episode."""
+    data = _toy([5, 2, 4])
+    start, actions, future = lookahead_windows(data, 3)
+    # episode 0 has 3 windows, episode 1 none, episode 2 two
+    np.testing.assert_array_equal(start, data.obs[[0, 1, 2, 7, 8]])
+    np.testing.assert_array_equal(actions[-1], data.actions[[8, 9, 10]])
+    np.testing.assert_array_equal(future[0], data.next_obs[[0, 1, 2]])
+
+
+def test_split_by_episode_is_disjoint_and_complete():
+    """Train and holdout partition the data by whole episodes, holdout last."""
+    data = _toy([7] * 20)
+    train, hold = split_by_episode(data, 0.25)
+    assert len(train.obs) + len(hold.obs) == len(data.obs)
+    assert set(train.episode) & set(hold.episode) == set()
+    assert train.episode.max() < hold.episode.min()
+
+
+@pytest.mark.parametrize(
+    "episodes, holdout, expected_held", [(10, 0.1, 1), (2, 0.1, 1), (4, 0.5, 2)]
+)
+def test_split_by_episode_holds_out_the_requested_fraction(episodes, holdout, expected_held):
+    """holdout is the fraction of *episodes* held out, and the training split is never empty."""
+    data = _toy([6] * episodes)
+    train, hold = split_by_episode(data, holdout)
+    assert len(np.unique(hold.episode)) == expected_held
+    assert len(np.unique(train.episode)) == episodes - expected_held
+
+
+def test_learned_forward_model_beats_no_change_baseline():
+    """The paper's MLP, on 5000 steps, predicts held-out steps far better than 'no change'."""
+    torch.set_num_threads(1)
+    data = collect_transitions(ENV, MountainCarHeuristic(), 5000, 0.3, 0, True)
+    train, hold = split_by_episode(data, 0.2)
+    model = train_forward_model(train, 3, hidden=256, layers=3, lr=1e-3, epochs=30,
+                                batch_size=256, seed=0)
+    errors = forward_model_errors(model, hold, 5, HALF_RANGE)
+    start, _, future = lookahead_windows(hold, 1)
+    baseline = float(np.sqrt((((future[:, 0] - start) / HALF_RANGE) ** 2).mean()))
+    # measured: one-step 0.022 vs baseline 0.062 (wall collisions dominate the residual)
+    assert errors["forward_model/one_step_rmse"] < 0.03
+    assert errors["forward_model/one_step_rmse"] < 0.5 * baseline
+    assert errors["forward_model/lookahead_rmse"] >= errors["forward_model/one_step_rmse"] * 0.5
+    assert not model.training and not any(p.requires_grad for p in model.parameters())
+
+
+def test_learned_forward_model_is_cached(tmp_path):
+    """learned() trains once per configuration and reloads the same weights from the cache."""
+    policy = MountainCarHeuristic()
+    kwargs = dict(policy_key={"_target_": "heuristic"}, cache_dir=str(tmp_path), transitions=400,
+                  hidden=16, layers=1, epochs=1)
+    first = learned(ENV, policy, **kwargs)
+    entries = list((tmp_path / "forward_model").glob("*/model.pt"))
+    assert len(entries) == 1
+    mtime = entries[0].stat().st_mtime_ns
+    second = learned(ENV, policy, **kwargs)
+    assert entries[0].stat().st_mtime_ns == mtime
+    for key, value in first.state_dict().items():
+        torch.testing.assert_close(second.state_dict()[key], value)
+    obs = torch.tensor([[-0.5, 0.01]])
+    assert torch.isfinite(second(obs, torch.tensor([2]))).all()
+    learned(ENV, policy, **{**kwargs, "epochs": 2})
+    assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2

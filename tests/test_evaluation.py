@@ -1,0 +1,113 @@
+"""Evaluation with ground truth: lockstep episodes, agreement, ground-truth error, recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gsrl.envs import env_spec, make_env
+from gsrl.evaluation import Evaluator, run_episodes
+from gsrl.perturbations import Linear
+from gsrl.policies import MountainCarHeuristic, policy_actions
+
+ENV = "MountainCar-v0"
+SPEC = env_spec(ENV)
+SWAP = Linear([[0.0, 2.0], [0.5, 0.0]])
+CENTRE = torch.tensor([-0.3, 0.0])
+HALF_RANGE = torch.tensor([0.9, 0.07])
+
+
+def normalise(x: torch.Tensor) -> torch.Tensor:
+    return (x - CENTRE) / HALF_RANGE
+
+
+def exact_inverse(obs_plus: torch.Tensor) -> torch.Tensor:
+    """μ* for swap_scale: [2·v, p/2] -> [p, v]."""
+    return torch.stack([2 * obs_plus[..., 1], obs_plus[..., 0] / 2], dim=-1)
+
+
+@pytest.fixture(scope="module")
+def evaluator() -> Evaluator:
+    return Evaluator(ENV, SPEC, SWAP, MountainCarHeuristic(), normalise, episodes=4, seed=100,
+                     grid=15)
+
+
+def test_perfect_translator_recovers_exactly(evaluator):
+    """The exact inverse of the perturbation reproduces the source policy: agreement 1, error 0."""
+    metrics = evaluator.evaluate(exact_inverse)
+    assert metrics["eval/agreement"] == 1.0
+    assert metrics["translator/gt_error"] < 1e-6
+    assert metrics["translator/gt_error_grid"] < 1e-6
+    assert metrics["eval/return"] == evaluator.source_return
+    assert evaluator.source_return > -200  # the heuristic does reach the goal
+    assert evaluator.recovered(metrics, tolerance=0.05, threshold=0.95)
+
+
+def test_constant_translator_agrees_only_by_chance(evaluator):
+    """A translator that ignores its input agrees on the share of states with that action only."""
+    const = lambda o: CENTRE.expand(o.shape[0], 2).clone()  # noqa: E731  velocity 0 -> push right
+    metrics = evaluator.evaluate(const)
+    share = float((evaluator.grid_actions == 2).mean())
+    assert metrics["eval/agreement"] == pytest.approx(share)
+    assert metrics["eval/agreement"] < 0.75
+    assert metrics["translator/gt_error_grid"] > 0.3
+    assert metrics["eval/return"] < evaluator.source_return
+    assert not evaluator.recovered(metrics, tolerance=0.05, threshold=0.95)
+
+
+def test_gt_error_per_dimension_is_in_normalised_old_units(evaluator):
+    """A translator off by a known amount in one dimension reports exactly that error there."""
+    def shifted(o):
+        x = exact_inverse(o)
+        return x + torch.tensor([0.09, 0.0])  # 0.1 half-ranges off in position only
+
+    metrics = evaluator.evaluate(shifted)
+    assert metrics["translator/gt_error_position"] == pytest.approx(0.1, rel=1e-4)
+    assert metrics["translator/gt_error_velocity"] < 1e-6
+    assert metrics["translator/gt_error"] == pytest.approx(0.1 / np.sqrt(2), rel=1e-4)
+
+
+def test_grid_policy_map_matches_source_for_perfect_translator(evaluator):
+    """The translated policy map π(μ(g⁺(s))) is the source map when μ is exact."""
+    np.testing.assert_array_equal(evaluator.grid_translated_actions(exact_inverse),
+                                  evaluator.grid_actions)
+    assert evaluator.grid_actions.shape == (15 * 15,)
+
+
+def test_lockstep_episodes_equal_one_by_one_episodes():
+    """Running seeds together gives the same returns and lengths as running each alone."""
+    policy = MountainCarHeuristic()
+    act = lambda o: policy_actions(policy, exact_inverse(torch.as_tensor(o)).numpy())  # noqa: E731
+    seeds = [5, 6, 7]
+    together = run_episodes(ENV, SWAP, act, seeds, SPEC, max_episode_steps=150)
+    for i, seed in enumerate(seeds):
+        alone = run_episodes(ENV, SWAP, act, [seed], SPEC, max_episode_steps=150)
+        assert alone.returns[0] == together.returns[i]
+        assert alone.lengths[0] == together.lengths[i]
+    assert together.observations.shape == (together.lengths.sum(), 2)
+    # the agent saw g⁺(s) while the ground truth is g(s) of the same step
+    np.testing.assert_allclose(together.observations, SWAP(together.old_observations), atol=1e-7)
+
+
+def test_episode_returns_match_a_manual_rollout():
+    """A lockstep episode's return is the negative step count to the goal, as gymnasium says."""
+    policy = MountainCarHeuristic()
+    eps = run_episodes(ENV, None, lambda o: policy_actions(policy, o), [42], SPEC)
+    env = make_env(ENV)
+    obs, _ = env.reset(seed=42)
+    total, done = 0.0, False
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(int(policy_actions(policy, obs[None])[0]))
+        total += reward
+        done = terminated or truncated
+    assert eps.returns[0] == total and eps.lengths[0] == -total
+
+
+def test_recovered_needs_both_return_and_agreement(evaluator):
+    """Recovery is return within tolerance of the source AND agreement above the threshold."""
+    src = evaluator.source_return
+    ok = {"eval/return": src * 1.04, "eval/agreement": 0.96}
+    assert evaluator.recovered(ok, 0.05, 0.95)
+    assert not evaluator.recovered({**ok, "eval/return": src * 1.06}, 0.05, 0.95)
+    assert not evaluator.recovered({**ok, "eval/agreement": 0.94}, 0.05, 0.95)

@@ -1,0 +1,79 @@
+"""launch.py end to end, as a user runs it: one job, a multirun sweep, and a bad value."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+SUMMARY_KEYS = {"source_return", "final_return", "final_agreement", "final_gt_error",
+                "recovered_at_end", "steps_to_recovery", "env_steps", "wall_s",
+                "env_steps_per_s", "config"}
+FAST = ["policy=heuristic", "forward_model=oracle", "eval.episodes=3", "eval.grid=11"]
+
+
+def test_single_run_writes_summary_metrics_and_offline_wandb_run(launch, tmp_path):
+    """The README's fast command finishes and leaves summary.json, metrics.csv and a W&B run."""
+    out = tmp_path / "run"
+    proc = launch(*FAST, "steps=300", "eval_every=100", f"cache_dir={tmp_path / 'cache'}",
+                  f"hydra.run.dir={out}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) >= SUMMARY_KEYS
+    assert summary["status"] == "finished" and summary["env_steps"] == 300
+    assert summary["config"]["steps"] == 300 and summary["config"]["policy"]["_target_"].endswith(
+        "MountainCarHeuristic")
+    assert summary["source_return"] > -200 and summary["env_steps_per_s"] > 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["env_steps"]) for r in rows] == [0, 100, 200, 300]
+    assert float(rows[-1]["translator/gt_error"]) == pytest.approx(summary["final_gt_error"])
+    assert (out / "translator.pt").is_file() and (out / ".hydra" / "config.yaml").is_file()
+    runs = list((out / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and list(runs[0].glob("run-*.wandb"))
+    assert "[gsrl] finished" in proc.stdout
+
+
+def test_multirun_sweep_writes_one_job_dir_per_value(launch, tmp_path):
+    """`-m lookahead=1,3` runs two independent jobs, each with its own summary and W&B run."""
+    sweep = tmp_path / "sweep"
+    proc = launch("-m", "lookahead=1,3", *FAST, "steps=200", "eval_every=100",
+                  f"cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={sweep}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir())
+    assert [p.name for p in jobs] == ["0", "1"]
+    lookaheads = []
+    for job in jobs:
+        summary = json.loads((job / "summary.json").read_text())
+        assert summary["status"] == "finished" and summary["output_dir"] == str(job)
+        lookaheads.append(summary["config"]["lookahead"])
+        assert len(list((job / "wandb").glob("offline-run-*"))) == 1
+    assert lookaheads == [1, 3]
+
+
+@pytest.mark.parametrize("override, key", [("steps=0", "steps"), ("beta=-1", "beta")])
+def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, override, key):
+    """A bad value stops launch.py before any work with one stderr line naming the key."""
+    out = tmp_path / "bad"
+    proc = launch(*FAST, "logger=none", override, f"cache_dir={tmp_path / 'cache'}",
+                  f"hydra.run.dir={out}", timeout=120)
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("gsrl: error: ") and f"{key}=" in lines[0]
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert not (out / "summary.json").exists()
+
+
+def test_custom_perturbation_from_pythonpath(launch, tmp_path):
+    """perturbation=custom with a user module on PYTHONPATH runs with a 3-sensor encoding."""
+    out = tmp_path / "custom"
+    proc = launch(*FAST, "logger=none", "perturbation=custom",
+                  "perturbation.fn=custom_perturbations.three_features", "steps=50",
+                  "eval_every=50", f"cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={out}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "finished"
+    assert summary["config"]["perturbation"]["fn"] == "custom_perturbations.three_features"

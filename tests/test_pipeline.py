@@ -1,0 +1,92 @@
+"""run(cfg): the whole experiment outside Hydra, its outputs, determinism and that it learns."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+from gsrl.config import ConfigError
+from gsrl.pipeline import checkpoint_steps, run
+
+FAST = ["policy=heuristic", "forward_model=oracle", "logger=none", "eval.episodes=3",
+        "eval.grid=21", "eval.policy_maps=1"]
+
+
+def read_metrics(path):
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_translator_learns_swap_scale_without_ground_truth(compose_cfg, tmp_path):
+    """GSRL with the oracle learns the paper's affine re-encoding within 3000 real steps.
+
+    Measured (seed 2, robust preset): grid gt error 0.60 -> 0.16, visited gt error 0.09,
+    agreement 0.31 -> 0.96, return -200 -> -121 (source -120). The visited-state error starts low
+    because an untrained translator leaves the car at the bottom of the valley, near the centre.
+    """
+    cfg = compose_cfg(*FAST, "perturbation=swap_scale", "steps=3000", "eval_every=500", "seed=2")
+    summary = run(cfg, output_dir=tmp_path / "out")
+    rows = read_metrics(tmp_path / "out" / "metrics.csv")
+    first, last = rows[0], rows[-1]
+    assert int(first["env_steps"]) == 0 and int(last["env_steps"]) == 3000
+    grid0, grid1 = float(first["translator/gt_error_grid"]), float(last["translator/gt_error_grid"])
+    assert grid0 > 0.4  # an untrained translator is far off over the state space
+    assert grid1 < 0.3 and grid1 < 0.5 * grid0
+    assert float(last["translator/gt_error"]) < 0.15
+    assert summary["final_gt_error"] == pytest.approx(float(last["translator/gt_error"]))
+    assert float(first["eval/agreement"]) < 0.6 and float(last["eval/agreement"]) > 0.9
+    assert float(last["eval/return"]) > float(first["eval/return"]) + 40
+
+
+def test_run_writes_outputs_and_is_reproducible(compose_cfg, tmp_path):
+    """Same seed, same results: metrics and translator weights match bit for bit across runs."""
+    cfg = compose_cfg(*FAST, "steps=300", "eval_every=150", "adaptation.learning_starts=50")
+    a = run(cfg, output_dir=tmp_path / "a")
+    b = run(cfg, output_dir=tmp_path / "b")
+    for out in ("a", "b"):
+        names = {p.name for p in (tmp_path / out).iterdir()}
+        assert {"metrics.csv", "summary.json", "translator.pt", "policy_maps.png"} <= names
+    drop = {"time/wall_s"}
+    rows_a = [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / "a" /
+                                                                                   "metrics.csv")]
+    rows_b = [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / "b" /
+                                                                                   "metrics.csv")]
+    assert rows_a == rows_b and len(rows_a) == 3
+    wa = torch.load(tmp_path / "a" / "translator.pt")
+    wb = torch.load(tmp_path / "b" / "translator.pt")
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+    for key in ("final_return", "final_agreement", "final_gt_error", "env_steps", "episodes"):
+        assert a[key] == b[key]
+    on_disk = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert on_disk["final_gt_error"] == pytest.approx(a["final_gt_error"])
+    assert on_disk["config"]["seed"] == 0 and on_disk["status"] == "finished"
+
+
+def test_different_seeds_differ(compose_cfg, tmp_path):
+    """seed really seeds the adaptation: another seed gives another translator."""
+    base = [*FAST, "steps=100", "eval_every=100", "adaptation.learning_starts=50"]
+    run(compose_cfg(*base, "seed=0"), output_dir=tmp_path / "s0")
+    run(compose_cfg(*base, "seed=1"), output_dir=tmp_path / "s1")
+    w0 = torch.load(tmp_path / "s0" / "translator.pt")
+    w1 = torch.load(tmp_path / "s1" / "translator.pt")
+    assert not torch.equal(w0["mu.w1"], w1["mu.w1"])
+
+
+def test_run_rejects_bad_config_before_writing(compose_cfg, tmp_path):
+    """A bad value raises ConfigError and leaves no outputs behind."""
+    cfg = compose_cfg(*FAST, "lookahead=0")
+    with pytest.raises(ConfigError, match="lookahead"):
+        run(cfg, output_dir=tmp_path / "never")
+    assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("steps, every, maps", [(3000, 500, 4), (300, 100, 1), (1000, 300, 3)])
+def test_policy_map_checkpoints_are_evaluation_steps(steps, every, maps):
+    """Policy maps are drawn at step 0, at the last step, and only at steps that are evaluated."""
+    chosen = checkpoint_steps(steps, every, maps)
+    evaluated = set(range(0, steps, every)) | {steps}
+    assert {0, steps} <= chosen <= evaluated
+    assert len(chosen) == min(maps + 1, len(evaluated))

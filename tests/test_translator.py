@@ -1,0 +1,112 @@
+"""Translator μ / decoder μ⁻¹: a population of independent MLPs with built-in normalisation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gsrl.translator import PopulationMLP, RunningNorm, Translator
+
+LOW = torch.tensor([-1.2, -0.07])
+HIGH = torch.tensor([0.6, 0.07])
+
+
+def test_population_members_start_different():
+    """Each member gets its own Xavier draw (zero biases), so the population is diverse."""
+    torch.manual_seed(0)
+    net = PopulationMLP(members=4, d_in=2, hidden=16, d_out=3)
+    for p in range(1, 4):
+        assert not torch.equal(net.w1[0], net.w1[p])
+        assert not torch.equal(net.w2[0], net.w2[p])
+    assert torch.count_nonzero(net.b1) == 0 and torch.count_nonzero(net.b2) == 0
+    bound = (6 / (2 + 16)) ** 0.5  # xavier_uniform bound for a 2 x 16 matrix
+    assert net.w1.abs().max() <= bound
+
+
+def test_population_members_are_evaluated_independently():
+    """Member p of the batched forward equals a plain MLP with member p's weights."""
+    torch.manual_seed(1)
+    net = PopulationMLP(members=3, d_in=2, hidden=8, d_out=2)
+    x = torch.randn(3, 5, 2)
+    out = net(x)
+    assert out.shape == (3, 5, 2)
+    for p in range(3):
+        ref = torch.tanh(x[p] @ net.w1[p] + net.b1[p]) @ net.w2[p] + net.b2[p]
+        torch.testing.assert_close(out[p], ref)
+
+
+def test_gradient_of_one_member_touches_no_other():
+    """Members share data but not weights: one member's loss only moves that member."""
+    torch.manual_seed(2)
+    net = PopulationMLP(members=3, d_in=2, hidden=8, d_out=2)
+    out = net(torch.randn(5, 2).expand(3, 5, 2))
+    out[1].pow(2).sum().backward()
+    for param in net.parameters():
+        assert param.grad[1].abs().sum() > 0
+        assert torch.count_nonzero(param.grad[0]) == 0
+        assert torch.count_nonzero(param.grad[2]) == 0
+
+
+def test_reset_members_only_reinitialises_the_selected():
+    """Re-starting a member leaves the others' weights untouched."""
+    torch.manual_seed(3)
+    net = PopulationMLP(members=3, d_in=2, hidden=8, d_out=2)
+    with torch.no_grad():
+        for param in net.parameters():
+            param.add_(1.0)
+    before = [param.detach().clone() for param in net.parameters()]
+    net.reset_members(torch.tensor([False, True, False]))
+    for old, new in zip(before, net.parameters(), strict=True):
+        torch.testing.assert_close(new[0], old[0])
+        torch.testing.assert_close(new[2], old[2])
+        assert not torch.equal(new[1], old[1])
+    assert torch.count_nonzero(net.b1[1]) == 0
+
+
+def test_running_norm_matches_batch_statistics():
+    """Chan's parallel update over uneven chunks equals the mean/variance of all data at once."""
+    rng = np.random.default_rng(0)
+    data = rng.normal([3.0, -1.0, 0.0], [2.0, 0.1, 5.0], size=(1000, 3)).astype(np.float32)
+    norm = RunningNorm(3)
+    for chunk in np.split(data, [1, 7, 300, 301, 650]):
+        norm.update(torch.from_numpy(chunk))
+    assert float(norm.count) == 1000
+    torch.testing.assert_close(norm.mean, torch.from_numpy(data.mean(0)), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(norm.var, torch.from_numpy(data.var(0)), rtol=1e-4, atol=1e-5)
+    z = norm(torch.from_numpy(data))
+    torch.testing.assert_close(z.mean(0), torch.zeros(3), rtol=0, atol=1e-3)
+    torch.testing.assert_close(z.std(0, unbiased=False), torch.ones(3), rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("normalise_input", [True, False])
+def test_translate_equals_forward_member(normalise_input):
+    """translate(obs, m) (the acting path) equals forward(obs)[m] (the training path)."""
+    torch.manual_seed(4)
+    tr = Translator(new_dim=3, old_low=LOW, old_high=HIGH, hidden=32, members=5,
+                    normalise_input=normalise_input)
+    tr.input_norm.update(torch.randn(200, 3) * torch.tensor([5.0, 0.1, 1.0]) + 2.0)
+    obs = torch.randn(17, 3)
+    full = tr(obs)
+    assert full.shape == (5, 17, 2)
+    for m in range(5):
+        torch.testing.assert_close(tr.translate(obs, m), full[m], rtol=1e-5, atol=1e-6)
+
+
+def test_old_unit_normalisation_round_trips():
+    """Outputs live in normalised old units: centre maps to 0, the box edges to ±1."""
+    tr = Translator(new_dim=2, old_low=LOW, old_high=HIGH)
+    torch.testing.assert_close(tr.to_normalised(torch.stack([LOW, HIGH])),
+                               torch.tensor([[-1.0, -1.0], [1.0, 1.0]]))
+    y = torch.randn(10, 2)
+    torch.testing.assert_close(tr.to_normalised(tr.to_old(y)), y)
+    # a fresh translator (zero biases) starts at the centre of the old box for a centred input
+    torch.testing.assert_close(tr(torch.zeros(1, 2))[0, 0], (LOW + HIGH) / 2)
+
+
+def test_decoder_maps_old_units_back_to_new_dim():
+    """μ⁻¹ has one output per new sensor, for every member."""
+    tr = Translator(new_dim=3, old_low=LOW, old_high=HIGH, members=2)
+    y = tr.encode(torch.randn(6, 3))
+    assert y.shape == (2, 6, 2)
+    assert tr.decode(y).shape == (2, 6, 3)
