@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
@@ -26,6 +27,16 @@ from gsrl.plots import save_policy_maps
 from gsrl.translator import Translator
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
+
+
+def build(node: DictConfig, **kwargs: Any) -> Any:
+    """``instantiate`` that lets a component's one-line ConfigError through unwrapped."""
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as exc:
+        if isinstance(exc.__cause__, ConfigError):
+            raise exc.__cause__ from None
+        raise
 
 
 def seed_everything(seed: int) -> None:
@@ -57,7 +68,7 @@ def policy_cache_key(cfg: DictConfig) -> dict[str, Any]:
 
 def build_policy(cfg: DictConfig):
     """Instantiate the source policy π (training and caching it on first use)."""
-    return instantiate(cfg.policy)
+    return build(cfg.policy)
 
 
 def checkpoint_steps(steps: int, eval_every: int, maps: int) -> set[int]:
@@ -79,12 +90,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     writable_dir(cfg.cache_dir, "cache_dir")
 
     spec = env_spec(cfg.env.id)
-    perturbation = instantiate(cfg.perturbation)
+    perturbation = build(cfg.perturbation)
     policy = build_policy(cfg)
-    forward_model = instantiate(cfg.forward_model)(
+    forward_model = build(cfg.forward_model)(
         policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
     )
-    settings: AdaptationSettings = instantiate(cfg.adaptation)
+    settings: AdaptationSettings = build(cfg.adaptation)
     train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init,
                          cfg.env.max_episode_steps)
     old_space = make_env(cfg.env.id).observation_space
@@ -108,7 +119,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     fm_errors = forward_model_errors(forward_model, validation, cfg.lookahead,
                                      translator.half_range.numpy())
 
-    logger = instantiate(cfg.logger) if cfg.logger else NullLogger()
+    logger = build(cfg.logger) if cfg.logger else NullLogger()
     logger.start(resolved, out, name, group)
     metrics_csv = MetricsCSV(out / "metrics.csv")
     map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps)
