@@ -50,14 +50,23 @@ class AdaptationSettings:
     selection_ema: float = 0.02  # weight of the newest loss in each member's running loss
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
-    reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
+    reinit_patience: int = (
+        1000  # updates a member gets after a (re)start before it can be restarted
+    )
 
 
 class WindowBuffer:
     """Ring buffer of λ-step windows (with optional stored targets), preallocated numpy arrays."""
 
-    def __init__(self, capacity: int, lookahead: int, new_dim: int, old_dim: int, members: int,
-                 store_targets: bool):
+    def __init__(
+        self,
+        capacity: int,
+        lookahead: int,
+        new_dim: int,
+        old_dim: int,
+        members: int,
+        store_targets: bool,
+    ):
         self.capacity, self.size, self.pos = capacity, 0, 0
         self.start = np.zeros((capacity, new_dim), np.float32)
         self.actions = np.zeros((capacity, lookahead), np.int64)
@@ -67,8 +76,14 @@ class WindowBuffer:
             np.zeros((capacity, members, lookahead, old_dim), np.float32) if store_targets else None
         )
 
-    def add(self, start: np.ndarray, actions: np.ndarray, future: np.ndarray,
-            length: np.ndarray, targets: np.ndarray | None) -> None:
+    def add(
+        self,
+        start: np.ndarray,
+        actions: np.ndarray,
+        future: np.ndarray,
+        length: np.ndarray,
+        targets: np.ndarray | None,
+    ) -> None:
         """Store a batch of windows; steps beyond each window's ``length`` are padding."""
         idx = (self.pos + np.arange(len(start))) % self.capacity
         self.start[idx], self.actions[idx], self.future[idx] = start, actions, future
@@ -113,8 +128,14 @@ class GSRL:
         self.optimiser = torch.optim.Adam(translator.parameters(), lr=settings.lr)
         old_dim = translator.centre.shape[0]
         new_dim = env.observation_space.shape[0]
-        self.buffer = WindowBuffer(settings.buffer_size, lookahead, new_dim, old_dim, members,
-                                   store_targets=settings.targets == "stored")
+        self.buffer = WindowBuffer(
+            settings.buffer_size,
+            lookahead,
+            new_dim,
+            old_dim,
+            members,
+            store_targets=settings.targets == "stored",
+        )
         self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.running_loss = torch.full((members,), float("inf"))
         self.member_age = torch.zeros(members, dtype=torch.long)
@@ -193,8 +214,9 @@ class GSRL:
         tr = self.translator
         members, batch = tr.members, start.shape[0]
         x0 = tr.to_old(self.target_mu(tr.standardise(start)))
-        future = rollout(self.forward_model, x0.reshape(members * batch, -1),
-                         actions.repeat(members, 1))
+        future = rollout(
+            self.forward_model, x0.reshape(members * batch, -1), actions.repeat(members, 1)
+        )
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
     def update(self) -> None:
@@ -204,8 +226,9 @@ class GSRL:
         obs_plus = torch.from_numpy(buf.future[idx, k])  # (B, d⁺): o⁺_{s+k+1}
         if buf.targets is None:
             horizon = int(k.max()) + 1
-            all_k = self.targets(torch.from_numpy(buf.start[idx]),
-                                 torch.from_numpy(buf.actions[idx, :horizon]))
+            all_k = self.targets(
+                torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx, :horizon])
+            )
             target = all_k[:, torch.arange(len(idx)), torch.from_numpy(k)]
         else:
             target = torch.from_numpy(buf.targets[idx, :, k]).transpose(0, 1)  # (P, B, d)
@@ -213,8 +236,9 @@ class GSRL:
         d = self.s.huber_delta
         trans = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean((1, 2))
         recon = tr.decode(y)
-        rec = nn.functional.huber_loss(recon, tr.standardise(obs_plus).expand_as(recon),
-                                       delta=d, reduction="none").mean((1, 2))
+        rec = nn.functional.huber_loss(
+            recon, tr.standardise(obs_plus).expand_as(recon), delta=d, reduction="none"
+        ).mean((1, 2))
         total = trans + self.beta * rec  # (P,)
         loss = total.sum()
         if not torch.isfinite(loss):
@@ -225,14 +249,17 @@ class GSRL:
         self.updates += 1
         if self.s.target_network == "polyak":
             with torch.no_grad():
-                torch._foreach_lerp_(list(self.target_mu.parameters()),
-                                     list(tr.mu.parameters()), self.s.tau)
+                torch._foreach_lerp_(
+                    list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau
+                )
         total = total.detach()
         self._select(total)
         trans, rec = trans.detach(), rec.detach()
-        self.last_losses = {"loss/translation": float(trans[self.selected]),
-                            "loss/reconstruction": float(rec[self.selected]),
-                            "loss/total": float(total[self.selected])}
+        self.last_losses = {
+            "loss/translation": float(trans[self.selected]),
+            "loss/reconstruction": float(rec[self.selected]),
+            "loss/total": float(total[self.selected]),
+        }
 
     def _select(self, total: torch.Tensor) -> None:
         """Act with the member whose running self-supervised loss is lowest (with hysteresis)."""
@@ -241,7 +268,10 @@ class GSRL:
         self.running_loss = torch.where(fresh, total, (1 - a) * self.running_loss + a * total)
         self.member_age += 1
         best = int(torch.argmin(self.running_loss))
-        if self.running_loss[best] < (1 - self.s.selection_margin) * self.running_loss[self.selected]:
+        if (
+            self.running_loss[best]
+            < (1 - self.s.selection_margin) * self.running_loss[self.selected]
+        ):
             self.selected = best
         if self.s.reinit_ratio > 0:
             self._restart_stuck()
@@ -250,7 +280,8 @@ class GSRL:
         """Give members stuck far above the best loss a fresh start (judged by own losses only)."""
         best = self.running_loss.min()
         stuck = (self.running_loss > self.s.reinit_ratio * best) & (
-            self.member_age >= self.s.reinit_patience)
+            self.member_age >= self.s.reinit_patience
+        )
         stuck[self.selected] = False
         if not stuck.any():
             return

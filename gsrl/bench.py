@@ -49,8 +49,10 @@ def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
 
 def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
     """Success rate, median/IQR steps to recovery, throughput over a configuration's seeds."""
-    steps = np.array([s["steps_to_recovery"] for s in summaries if s["steps_to_recovery"]
-                      is not None], dtype=float)
+    steps = np.array(
+        [s["steps_to_recovery"] for s in summaries if s["steps_to_recovery"] is not None],
+        dtype=float,
+    )
     q = np.percentile(steps, [25, 50, 75]) if len(steps) else [None] * 3
     return {
         "seeds": len(summaries),
@@ -67,15 +69,23 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
 
 def table(results: dict[str, dict[str, Any]]) -> str:
     """Markdown table of the aggregated figures, one row per configuration."""
-    lines = ["| configuration | recovered at end | median steps to recovery (IQR) | env steps/s "
-             "| final return (source) | wall s/job |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| configuration | recovered at end | median steps to recovery (IQR) | env steps/s "
+        "| final return (source) | wall s/job |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, r in results.items():
         iqr = r["iqr_steps_to_recovery"]
-        med = "never" if r["median_steps_to_recovery"] is None else (
-            f"{r['median_steps_to_recovery']:.0f} ({iqr[0]:.0f}–{iqr[1]:.0f})")
-        lines.append(f"| {name} | {r['recovered_at_end']}/{r['seeds']} | {med} | "
-                     f"{r['median_env_steps_per_s']:.0f} | {r['final_return_mean']:.1f} "
-                     f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |")
+        med = (
+            "never"
+            if r["median_steps_to_recovery"] is None
+            else (f"{r['median_steps_to_recovery']:.0f} ({iqr[0]:.0f}–{iqr[1]:.0f})")
+        )
+        lines.append(
+            f"| {name} | {r['recovered_at_end']}/{r['seeds']} | {med} | "
+            f"{r['median_env_steps_per_s']:.0f} | {r['final_return_mean']:.1f} "
+            f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -87,39 +97,78 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--eval-every", type=int, default=250)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("-o", "--override", action="append", default=[],
-                        help="extra Hydra override for every job (repeatable)")
+    parser.add_argument(
+        "-o",
+        "--override",
+        action="append",
+        default=[],
+        help="extra Hydra override for every job (repeatable)",
+    )
     parser.add_argument("--out", default="bench_results")
     args = parser.parse_args(argv)
 
     out = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     out.mkdir(parents=True, exist_ok=True)
-    base = [f"steps={args.steps}", f"eval_every={args.eval_every}", "logger=none",
-            "threads=1", "perturbation=swap_scale", "lookahead=10", "beta=1", *args.override]
-    configs = {f"{p}+{f}": [f"policy={p}", f"forward_model={f}"]
-               for p in args.policies for f in args.forward_models}
+    base = [
+        f"steps={args.steps}",
+        f"eval_every={args.eval_every}",
+        "logger=none",
+        "threads=1",
+        "perturbation=swap_scale",
+        "lookahead=10",
+        "beta=1",
+        *args.override,
+    ]
+    configs = {
+        f"{p}+{f}": [f"policy={p}", f"forward_model={f}"]
+        for p in args.policies
+        for f in args.forward_models
+    }
     # Build each configuration's cached policy and forward model once, before the parallel jobs.
     for overrides in configs.values():
         compose_and_warm(base + overrides)
     started = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
-        futures = {(name, seed): pool.submit(run_job, base + overrides + [f"seed={seed}"],
-                                             str(out / name / f"seed{seed}"))
-                   for name, overrides in configs.items() for seed in range(args.seeds)}
-        summaries = {name: [futures[(name, s)].result() for s in range(args.seeds)]
-                     for name in configs}
+        futures = {
+            (name, seed): pool.submit(
+                run_job, base + overrides + [f"seed={seed}"], str(out / name / f"seed{seed}")
+            )
+            for name, overrides in configs.items()
+            for seed in range(args.seeds)
+        }
+        summaries = {
+            name: [futures[(name, s)].result() for s in range(args.seeds)] for name in configs
+        }
     results = {name: aggregate(s) for name, s in summaries.items()}
-    report = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-              "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-              "workers": args.workers, "base_overrides": base, "total_wall_s":
-              time.perf_counter() - started, "results": results,
-              "per_seed": {n: [{k: s[k] for k in ("steps_to_recovery", "recovered_at_end",
-                                                  "final_return", "final_agreement")}
-                               for s in v] for n, v in summaries.items()}}
+    report = {
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "workers": args.workers,
+        "base_overrides": base,
+        "total_wall_s": time.perf_counter() - started,
+        "results": results,
+        "per_seed": {
+            n: [
+                {
+                    k: s[k]
+                    for k in (
+                        "steps_to_recovery",
+                        "recovered_at_end",
+                        "final_return",
+                        "final_agreement",
+                    )
+                }
+                for s in v
+            ]
+            for n, v in summaries.items()
+        },
+    }
     (out / "bench.json").write_text(json.dumps(report, indent=2))
     print(table(results))
-    print(f"\n{args.seeds} seeds × {len(configs)} configurations in "
-          f"{report['total_wall_s']:.0f} s with {args.workers} workers; details: {out/'bench.json'}")
+    print(
+        f"\n{args.seeds} seeds × {len(configs)} configurations in "
+        f"{report['total_wall_s']:.0f} s with {args.workers} workers; details: {out / 'bench.json'}"
+    )
     return report
 
 
@@ -131,8 +180,9 @@ def compose_and_warm(overrides: list[str]) -> None:
 
     cfg = compose(overrides)
     policy = build_policy(cfg)
-    instantiate(cfg.forward_model)(policy=policy, policy_key=policy_cache_key(cfg),
-                                   cache_dir=cfg.cache_dir)
+    instantiate(cfg.forward_model)(
+        policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
+    )
 
 
 if __name__ == "__main__":

@@ -73,8 +73,16 @@ def validate(cfg: DictConfig) -> None:
     targets = ("recompute", "stored")
     _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
     modes = ("polyak", "hard", "off")
-    _require(ad.target_network in modes, "adaptation.target_network", ad.target_network,
-             f"allowed: {modes}")
+    _require(
+        ad.target_network in modes,
+        "adaptation.target_network",
+        ad.target_network,
+        f"allowed: {modes}",
+    )
     _require(0 < ad.tau <= 1, "adaptation.tau", ad.tau, "must be in (0, 1]")
-    _require(ad.target_update_every >= 1, "adaptation.target_update_every",
-             ad.target_update_every, "must be >= 1")
+    _require(
+        ad.target_update_every >= 1,
+        "adaptation.target_update_every",
+        ad.target_update_every,
+        "must be >= 1",
+    )

@@ -5,7 +5,6 @@ Both work on batches of torch tensors, so λ-step targets for many starts are on
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -59,8 +58,12 @@ class MountainCarOracle:
 ORACLES = {"MountainCar-v0": MountainCarOracle}
 
 
-def oracle(env_id: str, policy: Policy | None = None, policy_key: dict | None = None,
-           cache_dir: str | None = None) -> ForwardModel:
+def oracle(
+    env_id: str,
+    policy: Policy | None = None,
+    policy_key: dict | None = None,
+    cache_dir: str | None = None,
+) -> ForwardModel:
     """The true-dynamics forward model of ``env_id`` (needs no data, so ignores the policy)."""
     from gsrl.config import ConfigError
 
@@ -84,7 +87,9 @@ class LearnedForwardModel(nn.Module):
             blocks += [nn.Linear(a, b), nn.ReLU()]
         self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], obs_dim))
         for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
-            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
+            self.register_buffer(
+                name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim)
+            )
 
     def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
         """Fit input/output shifts and scales on the training split."""
@@ -140,8 +145,16 @@ def collect_transitions(
 
 def split_by_episode(data: Transitions, holdout: float) -> tuple[Transitions, Transitions]:
     """Hold out the last episodes, so λ-step validation windows are unseen trajectories."""
-    cut_episode = int(math.floor(data.episode.max() * (1 - holdout)))
-    train = data.episode < cut_episode
+    from gsrl.config import ConfigError
+
+    episodes = int(data.episode.max()) + 1
+    if episodes < 2:
+        raise ConfigError(
+            f"forward_model.transitions={len(data.obs)} gives {episodes} episode; need >= 2 to "
+            "hold out validation episodes"
+        )
+    held = min(episodes - 1, max(1, round(episodes * holdout)))
+    train = data.episode < episodes - held
     pick = lambda mask: Transitions(*(x[mask] for x in vars(data).values()))  # noqa: E731
     return pick(train), pick(~train)
 
@@ -175,7 +188,9 @@ def train_forward_model(
     return model.eval().requires_grad_(False)
 
 
-def lookahead_windows(data: Transitions, lookahead: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lookahead_windows(
+    data: Transitions, lookahead: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All (start obs, λ actions, λ true next obs) windows that stay inside one episode."""
     n = len(data.obs) - lookahead + 1
     if n <= 0:
@@ -207,9 +222,7 @@ def forward_model_errors(
     start, actions, future = lookahead_windows(data, lookahead)
     if len(start) == 0:
         return {}
-    pred = rollout(
-        model, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions)
-    )
+    pred = rollout(model, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions))
     err = (pred - torch.as_tensor(future, dtype=torch.float32)) / scale_t
     return {
         "forward_model/one_step_rmse": float(err[:, 0].pow(2).mean().sqrt()),
@@ -235,16 +248,26 @@ def learned(
 ) -> LearnedForwardModel:
     """The cached learned forward model for this exact configuration, trained on first use."""
     key = dict(
-        env_id=env_id, policy=policy_key, transitions=transitions, epsilon=epsilon,
-        full_state_init=full_state_init, holdout=holdout, hidden=hidden, layers=layers, lr=lr,
-        epochs=epochs, batch_size=batch_size, seed=seed,
+        env_id=env_id,
+        policy=policy_key,
+        transitions=transitions,
+        epsilon=epsilon,
+        full_state_init=full_state_init,
+        holdout=holdout,
+        hidden=hidden,
+        layers=layers,
+        lr=lr,
+        epochs=epochs,
+        batch_size=batch_size,
+        seed=seed,
     )
 
     def build(path: Path) -> None:
         data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
         train, _ = split_by_episode(data, holdout)
-        model = train_forward_model(train, policy.n_actions, hidden, layers, lr, epochs,
-                                    batch_size, seed)
+        model = train_forward_model(
+            train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed
+        )
         torch.save({"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1]}, path)
 
     path = cached_artifact(cache_dir, "forward_model", key, "model.pt", build)

@@ -60,11 +60,12 @@ def env_spec(env_id: str) -> EnvSpec:
     return SPECS[env_id]
 
 
-class FullStateInit(gym.Wrapper):
+class FullStateInit(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Reset to a state drawn uniformly from the whole state space (the paper's custom init)."""
 
     def __init__(self, env: gym.Env, spec: EnvSpec):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, spec=spec)
+        gym.Wrapper.__init__(self, env)
         self.spec_ = spec
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -82,12 +82,15 @@ class Evaluator:
         self.grid_old = spec.observe(self.grid_states)
         self.grid_new = torch.as_tensor(perturbation(self.grid_old), dtype=torch.float32)
         self.grid_actions = policy_actions(policy, self.grid_old)
-        source = run_episodes(env_id, None, lambda o: policy_actions(policy, o), self.seeds, spec,
-                              max_episode_steps)
+        source = run_episodes(
+            env_id, None, lambda o: policy_actions(policy, o), self.seeds, spec, max_episode_steps
+        )
         self.source_return = float(source.returns.mean())
         self.source_return_std = float(source.returns.std())
 
-    def grid_translated_actions(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
+    def grid_translated_actions(
+        self, translate: Callable[[torch.Tensor], torch.Tensor]
+    ) -> np.ndarray:
         """π(μ(g⁺(s))) on the state grid: figure 7's policy map."""
         return self.policy.act(translate(self.grid_new)).numpy()
 
@@ -95,10 +98,12 @@ class Evaluator:
         """Return, agreement and ground-truth translation error of one translator."""
         with torch.no_grad():
             act = lambda o: self.policy.act(translate(torch.as_tensor(o))).numpy()  # noqa: E731
-            eps = run_episodes(self.env_id, self.perturbation, act, self.seeds, self.spec,
-                               self.max_episode_steps)
-            visited_err = self._errors(translate(torch.as_tensor(eps.observations)),
-                                       eps.old_observations)
+            eps = run_episodes(
+                self.env_id, self.perturbation, act, self.seeds, self.spec, self.max_episode_steps
+            )
+            visited_err = self._errors(
+                translate(torch.as_tensor(eps.observations)), eps.old_observations
+            )
             grid_err = self._errors(translate(self.grid_new), self.grid_old)
             agreement = float((self.grid_translated_actions(translate) == self.grid_actions).mean())
         metrics = {

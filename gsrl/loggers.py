@@ -48,8 +48,9 @@ class MetricsCSV:
 class NullLogger:
     """``logger=none``: nothing beyond the local files."""
 
-    def start(self, config: dict[str, Any], output_dir: Path, name: str | None,
-              group: str | None) -> None:
+    def start(
+        self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None
+    ) -> None:
         pass
 
     def log(self, metrics: dict[str, Any], step: int) -> None:
@@ -68,11 +69,23 @@ class NullLogger:
 class WandbLogger(NullLogger):
     """One wandb run per job (offline by default: no account needed; ``wandb sync`` later)."""
 
-    def __init__(self, project: str = "gsrl", mode: str = "offline", entity: str | None = None,
-                 group: str | None = None, job_type: str | None = "gsrl",
-                 tags: list[str] | None = None):
-        self.settings = dict(project=project, mode=mode, entity=entity, group=group,
-                             job_type=job_type, tags=list(tags or []))
+    def __init__(
+        self,
+        project: str = "gsrl",
+        mode: str = "offline",
+        entity: str | None = None,
+        group: str | None = None,
+        job_type: str | None = "gsrl",
+        tags: list[str] | None = None,
+    ):
+        self.settings = dict(
+            project=project,
+            mode=mode,
+            entity=entity,
+            group=group,
+            job_type=job_type,
+            tags=list(tags or []),
+        )
         self.run = None
 
     def _guard(self, what: str, fn, *args, **kwargs):
@@ -81,20 +94,29 @@ class WandbLogger(NullLogger):
         try:
             return fn(*args, **kwargs)
         except Exception as exc:  # wandb must never break a run: warn and go on without it
-            warnings.warn(f"wandb {what} failed, continuing with local files only: {exc}",
-                          stacklevel=3)
+            warnings.warn(
+                f"wandb {what} failed, continuing with local files only: {exc}", stacklevel=3
+            )
             if what == "init":
                 self.run = None
             return None
 
-    def start(self, config: dict[str, Any], output_dir: Path, name: str | None,
-              group: str | None) -> None:
+    def start(
+        self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None
+    ) -> None:
         import wandb
 
         settings = dict(self.settings)
         settings["group"] = settings["group"] or group
-        self.run = self._guard("init", wandb.init, config=config, dir=str(output_dir),
-                               name=name, reinit="finish_previous", **settings)
+        self.run = self._guard(
+            "init",
+            wandb.init,
+            config=config,
+            dir=str(output_dir),
+            name=name,
+            reinit="finish_previous",
+            **settings,
+        )
 
     def log(self, metrics: dict[str, Any], step: int) -> None:
         clean = {k: v for k, v in metrics.items() if not (isinstance(v, float) and math.isnan(v))}

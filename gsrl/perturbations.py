@@ -48,15 +48,19 @@ class Linear:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
-        if obs.shape[-1] != self.matrix.shape[1]:
+        self._check_width(obs.shape[-1])
+        return (obs @ self.matrix.T + self.offset).astype(np.float32)
+
+    def _check_width(self, width: int) -> None:
+        if width != self.matrix.shape[1]:
             raise ConfigError(
                 f"perturbation.matrix has {self.matrix.shape[1]} columns but the observation has "
-                f"{obs.shape[-1]} entries"
+                f"{width} entries"
             )
-        return (obs @ self.matrix.T + self.offset).astype(np.float32)
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Interval arithmetic: exact bounds of M·box + c."""
+        self._check_width(low.shape[-1])
         pos, neg = np.clip(self.matrix, 0, None), np.clip(self.matrix, None, 0)
         new_low = pos @ low + neg @ high + self.offset
         new_high = pos @ high + neg @ low + self.offset
@@ -124,11 +128,12 @@ class Custom:
         return np.full(dim, -np.inf), np.full(dim, np.inf)
 
 
-class PerturbationWrapper(gym.ObservationWrapper):
+class PerturbationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Emit o⁺ = p(o) instead of o, with a float32 Box space of the new shape."""
 
     def __init__(self, env: gym.Env, perturbation: ObsFn):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, perturbation=perturbation)
+        gym.ObservationWrapper.__init__(self, env)
         self.perturbation = perturbation
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box):

@@ -96,8 +96,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
     )
     settings: AdaptationSettings = build(cfg.adaptation)
-    train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init,
-                         cfg.env.max_episode_steps)
+    train_env = make_env(
+        cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps
+    )
     old_space = make_env(cfg.env.id).observation_space
     if not (np.isfinite(old_space.low).all() and np.isfinite(old_space.high).all()):
         raise ConfigError(f"env.id={cfg.env.id!r} has unbounded old observations; not supported")
@@ -109,25 +110,44 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         members=settings.population,
         normalise_input=settings.normalise_input,
     )
-    agent = GSRL(train_env, policy, forward_model, translator, settings, cfg.lookahead,
-                 cfg.beta, cfg.seed)
-    evaluator = Evaluator(cfg.env.id, spec, perturbation, policy, translator.to_normalised,
-                          cfg.eval.episodes, cfg.eval.seed, cfg.eval.grid,
-                          cfg.env.max_episode_steps)
-    validation = collect_transitions(cfg.env.id, policy, FORWARD_MODEL_VALIDATION_STEPS, 0.3,
-                                     cfg.seed + 1, cfg.env.full_state_init)
-    fm_errors = forward_model_errors(forward_model, validation, cfg.lookahead,
-                                     translator.half_range.numpy())
+    agent = GSRL(
+        train_env, policy, forward_model, translator, settings, cfg.lookahead, cfg.beta, cfg.seed
+    )
+    evaluator = Evaluator(
+        cfg.env.id,
+        spec,
+        perturbation,
+        policy,
+        translator.to_normalised,
+        cfg.eval.episodes,
+        cfg.eval.seed,
+        cfg.eval.grid,
+        cfg.env.max_episode_steps,
+    )
+    validation = collect_transitions(
+        cfg.env.id,
+        policy,
+        FORWARD_MODEL_VALIDATION_STEPS,
+        0.3,
+        cfg.seed + 1,
+        cfg.env.full_state_init,
+    )
+    fm_errors = forward_model_errors(
+        forward_model, validation, cfg.lookahead, translator.half_range.numpy()
+    )
 
     logger = build(cfg.logger) if cfg.logger else NullLogger()
     logger.start(resolved, out, name, group)
     metrics_csv = MetricsCSV(out / "metrics.csv")
     map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps)
     maps: list[tuple[str, np.ndarray]] = [("source policy", evaluator.grid_actions)]
-    summary: dict[str, Any] = {"source_return": evaluator.source_return,
-                               "source_return_std": evaluator.source_return_std,
-                               "steps_to_recovery": None, "episodes_to_recovery": None,
-                               **fm_errors}
+    summary: dict[str, Any] = {
+        "source_return": evaluator.source_return,
+        "source_return_std": evaluator.source_return_std,
+        "steps_to_recovery": None,
+        "episodes_to_recovery": None,
+        **fm_errors,
+    }
     status, last, returns = "finished", {}, []
     adapt_started = time.perf_counter()
 
@@ -135,11 +155,17 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         nonlocal last
         member = agent.selected
         translate = lambda o: translator.translate(o, member)  # noqa: E731
-        row = {"env_steps": agent.env_steps, "episodes": agent.episodes,
-               **evaluator.evaluate(translate), **agent.last_losses,
-               "population/selected": member, "time/wall_s": time.perf_counter() - started}
-        row["eval/recovered"] = evaluator.recovered(row, cfg.eval.return_tolerance,
-                                                    cfg.eval.agreement_threshold)
+        row = {
+            "env_steps": agent.env_steps,
+            "episodes": agent.episodes,
+            **evaluator.evaluate(translate),
+            **agent.last_losses,
+            "population/selected": member,
+            "time/wall_s": time.perf_counter() - started,
+        }
+        row["eval/recovered"] = evaluator.recovered(
+            row, cfg.eval.return_tolerance, cfg.eval.agreement_threshold
+        )
         if row["eval/recovered"] and summary["steps_to_recovery"] is None:
             summary["steps_to_recovery"] = agent.env_steps
             summary["episodes_to_recovery"] = agent.episodes
@@ -149,8 +175,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         if agent.env_steps in map_steps:
             actions = evaluator.grid_translated_actions(translate)
             maps.append((f"after {agent.env_steps} steps", actions))
-            image = save_policy_maps(out / f"policy_map_{agent.env_steps:07d}.png",
-                                     evaluator.grid_states, [maps[0], maps[-1]], spec.state_names)
+            image = save_policy_maps(
+                out / f"policy_map_{agent.env_steps:07d}.png",
+                evaluator.grid_states,
+                [maps[0], maps[-1]],
+                spec.state_names,
+            )
             logger.log_image("eval/policy_map", image, step=agent.env_steps)
         last = row
 
@@ -162,8 +192,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
                 bar.update(1)
                 if agent.env_steps % cfg.eval_every == 0 or agent.env_steps == cfg.steps:
                     evaluate()
-                    bar.set_postfix(ret=f"{last['eval/return']:.0f}",
-                                    agree=f"{last['eval/agreement']:.2f}")
+                    bar.set_postfix(
+                        ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}"
+                    )
     except Diverged as exc:
         status = "diverged"
         summary["error"] = str(exc)
@@ -190,10 +221,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         )
         torch.save(translator.state_dict(), out / "translator.pt")
         if len(maps) > 1:
-            np.savez(out / "policy_maps.npz", states=evaluator.grid_states,
-                     **{title: a for title, a in maps})
-            save_policy_maps(out / "policy_maps.png", evaluator.grid_states, maps,
-                             spec.state_names)
+            np.savez(
+                out / "policy_maps.npz",
+                states=evaluator.grid_states,
+                **{title: a for title, a in maps},
+            )
+            save_policy_maps(out / "policy_maps.png", evaluator.grid_states, maps, spec.state_names)
         write_json_atomic(out / "summary.json", summary)
         logger.log_artifact(out / "translator.pt", "translator", "model")
         logger.finish(summary, failed=status != "finished")

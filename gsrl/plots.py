@@ -10,12 +10,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-ACTION_STYLE = {0: ("o", "tab:blue", "left"), 1: ("s", "tab:green", "no-op"),
-                2: ("x", "tab:orange", "right")}
+ACTION_STYLE = {
+    0: ("o", "tab:blue", "left"),
+    1: ("s", "tab:green", "no-op"),
+    2: ("x", "tab:orange", "right"),
+}
 
 
-def policy_map(ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tuple[str, ...],
-               title: str) -> None:
+def policy_map(
+    ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tuple[str, ...], title: str
+) -> None:
     """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right."""
     for action in np.unique(actions):
         marker, colour, label = ACTION_STYLE.get(int(action), ("+", "grey", f"action {action}"))
@@ -26,8 +30,9 @@ def policy_map(ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tup
     ax.set_title(title)
 
 
-def save_policy_maps(path: Path, states: np.ndarray, maps: list[tuple[str, np.ndarray]],
-                     names: tuple[str, ...]) -> Path:
+def save_policy_maps(
+    path: Path, states: np.ndarray, maps: list[tuple[str, np.ndarray]], names: tuple[str, ...]
+) -> Path:
     """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG."""
     fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4), squeeze=False)
     for ax, (title, actions) in zip(axes[0], maps):

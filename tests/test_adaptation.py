@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from gsrl.translator import Translator
 
 ENV = "MountainCar-v0"
 SPEC = env_spec(ENV)
+SETTING_NAMES = {f.name for f in dataclasses.fields(AdaptationSettings)}
 PERTURBATIONS = {"identity": Identity, "swap_scale": lambda: Linear([[0.0, 2.0], [0.5, 0.0]])}
 
 
@@ -40,20 +43,35 @@ class Recorder(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False,
-               **settings) -> GSRL:
+def make_agent(
+    perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, **settings
+) -> GSRL:
     env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
     if record:
         env = Recorder(env)
     old = make_env(ENV).observation_space
-    s = AdaptationSettings(**{"population": 2, "learning_starts": 50, "buffer_size": 10_000,
-                              **settings})
+    s = AdaptationSettings(
+        **{"population": 2, "learning_starts": 50, "buffer_size": 10_000, **settings}
+    )
     torch.manual_seed(seed)
-    translator = Translator(env.observation_space.shape[0], torch.as_tensor(old.low),
-                            torch.as_tensor(old.high), hidden=s.hidden, members=s.population,
-                            normalise_input=s.normalise_input)
-    return GSRL(env, MountainCarHeuristic(), MountainCarOracle(), translator, s, lookahead,
-                beta=1.0, seed=seed)
+    translator = Translator(
+        env.observation_space.shape[0],
+        torch.as_tensor(old.low),
+        torch.as_tensor(old.high),
+        hidden=s.hidden,
+        members=s.population,
+        normalise_input=s.normalise_input,
+    )
+    return GSRL(
+        env,
+        MountainCarHeuristic(),
+        MountainCarOracle(),
+        translator,
+        s,
+        lookahead,
+        beta=1.0,
+        seed=seed,
+    )
 
 
 def replay(perturbation: str, max_steps: int, seed: int, episodes: list[dict]):
@@ -173,8 +191,13 @@ def test_targets_use_the_polyak_target_translator():
 
 def test_stored_targets_are_computed_at_insertion():
     """The paper's mode stores each window's targets, equal to recomputing them unchanged."""
-    agent = make_agent(lookahead=4, targets="stored", target_network="hard", normalise_input=False,
-                       learning_starts=10_000)
+    agent = make_agent(
+        lookahead=4,
+        targets="stored",
+        target_network="hard",
+        normalise_input=False,
+        learning_starts=10_000,
+    )
     for _ in range(100):
         agent.step()
     buf = agent.buffer
@@ -185,8 +208,9 @@ def test_stored_targets_are_computed_at_insertion():
 
 
 def test_selection_picks_lowest_running_loss():
-    """_select keeps an EMA of each member's loss and acts with the argmin."""
-    agent = make_agent(population=3, selection_ema=0.5, learning_starts=10_000)
+    """_select keeps an EMA of each member's loss and acts with the argmin (no hysteresis)."""
+    extra = {"selection_margin": 0.0} if "selection_margin" in SETTING_NAMES else {}
+    agent = make_agent(population=3, selection_ema=0.5, learning_starts=10_000, **extra)
     agent._select(torch.tensor([3.0, 1.0, 2.0]))
     torch.testing.assert_close(agent.running_loss, torch.tensor([3.0, 1.0, 2.0]))
     assert agent.selected == 1
@@ -197,15 +221,62 @@ def test_selection_picks_lowest_running_loss():
     assert agent.selected == 1
 
 
-def test_updates_select_the_member_with_lowest_running_loss():
-    """During training, the acting member is always the argmin of the running losses."""
+def test_selection_switches_only_for_a_clear_improvement():
+    """With selection_margin, the acting member changes only when another is that much better."""
+    if "selection_margin" not in SETTING_NAMES:
+        pytest.skip("this version of the loop has no selection hysteresis")
+    agent = make_agent(
+        population=2, selection_ema=1.0, selection_margin=0.1, learning_starts=10_000
+    )
+    agent._select(torch.tensor([1.0, 1.0]))
+    assert agent.selected == 0
+    agent._select(torch.tensor([1.0, 0.95]))  # 5 % better: keep acting with member 0
+    assert agent.selected == 0
+    agent._select(torch.tensor([1.0, 0.85]))  # 15 % better: switch
+    assert agent.selected == 1
+    agent._select(torch.tensor([0.8, 0.85]))  # 6 % better: keep member 1
+    assert agent.selected == 1
+
+
+def test_updates_keep_the_selected_member_near_the_lowest_running_loss():
+    """During training the acting member's running loss is within the margin of the best."""
     agent = make_agent(population=4)
+    margin = getattr(agent.s, "selection_margin", 0.0)
     for _ in range(150):
         agent.step()
         if agent.updates:
-            assert agent.selected == int(torch.argmin(agent.running_loss))
-    assert torch.isfinite(agent.running_loss).all()
+            loss = agent.running_loss
+            assert float(loss.min()) >= (1 - margin) * float(loss[agent.selected]) - 1e-12
+    assert agent.updates > 0 and torch.isfinite(agent.running_loss).all()
     assert {"loss/translation", "loss/reconstruction"} <= set(agent.last_losses)
+
+
+def test_restart_reinitialises_only_stuck_members():
+    """Members far above the best loss (and old enough) restart; the acting member never does."""
+    if "reinit_ratio" not in SETTING_NAMES:
+        pytest.skip("this version of the loop does not restart members")
+    agent = make_agent(
+        population=4,
+        selection_ema=1.0,
+        selection_margin=0.0,
+        reinit_ratio=2.0,
+        reinit_patience=1,
+        learning_starts=10_000,
+    )
+    mu = agent.translator.mu
+    before = {name: p.detach().clone() for name, p in mu.named_parameters()}
+    agent._select(torch.tensor([1.0, 5.0, 1.5, 3.0]))  # members 1 and 3 are > 2 × the best
+    for name, new in mu.named_parameters():
+        for m in (0, 2):
+            assert torch.equal(before[name][m], new[m])
+        if name in ("w1", "w2"):  # fresh Xavier draws (biases are zero before and after)
+            assert not torch.equal(before[name][1], new[1])
+            assert not torch.equal(before[name][3], new[3])
+    assert agent.selected == 0
+    assert torch.isinf(agent.running_loss[[1, 3]]).all()
+    assert torch.isfinite(agent.running_loss[[0, 2]]).all()
+    for target, online in zip(agent.target_mu.parameters(), mu.parameters(), strict=True):
+        torch.testing.assert_close(target[[1, 3]], online[[1, 3]])
 
 
 def test_acting_uses_the_selected_member():

@@ -29,8 +29,9 @@ def test_builds_once_then_reuses(tmp_path):
     build = CountingBuild()
     key = {"env_id": "MountainCar-v0", "seed": 0}
     first = cached_artifact(tmp_path, "policy", key, "model.zip", build)
-    second = cached_artifact(tmp_path, "policy", dict(reversed(list(key.items()))), "model.zip",
-                             build)
+    second = cached_artifact(
+        tmp_path, "policy", dict(reversed(list(key.items()))), "model.zip", build
+    )
     assert build.calls == 1
     assert first == second and first.read_text() == "artifact"
     assert first.parent.parent == tmp_path / "policy"
@@ -49,6 +50,7 @@ def test_different_keys_get_different_dirs(tmp_path):
 
 def test_failed_build_leaves_nothing_and_can_be_retried(tmp_path):
     """A build that raises leaves no final file or temp dir; the next call builds successfully."""
+
     def broken(path: Path) -> None:
         path.write_text("half")
         raise RuntimeError("out of memory")
@@ -95,8 +97,9 @@ def test_parallel_jobs_build_once(tmp_path):
     """Concurrent jobs asking for the same artifact build it exactly once (file lock)."""
     ctx = mp.get_context("fork")
     log = tmp_path / "builds.log"
-    procs = [ctx.Process(target=_build_in_child, args=(str(tmp_path / "c"), str(log)))
-             for _ in range(4)]
+    procs = [
+        ctx.Process(target=_build_in_child, args=(str(tmp_path / "c"), str(log))) for _ in range(4)
+    ]
     for p in procs:
         p.start()
     for p in procs:

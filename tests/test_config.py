@@ -100,8 +100,12 @@ def test_forward_model_options_instantiate(compose_cfg):
 
     oracle_cfg = compose_cfg("forward_model=oracle")
     assert isinstance(instantiate(oracle_cfg.forward_model)(policy=None), MountainCarOracle)
-    cfg = compose_cfg("forward_model=learned", "forward_model.transitions=600",
-                      "forward_model.epochs=1", "forward_model.hidden=16")
+    cfg = compose_cfg(
+        "forward_model=learned",
+        "forward_model.transitions=600",
+        "forward_model.epochs=1",
+        "forward_model.hidden=16",
+    )
     model = instantiate(cfg.forward_model)(policy=MountainCarHeuristic(), policy_key={"h": 1})
     assert isinstance(model, LearnedForwardModel)
     assert len(list(Path(cfg.cache_dir).glob("forward_model/*/model.pt"))) == 1
@@ -146,13 +150,21 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
 
 @pytest.mark.parametrize(
     "override, key",
-    [("lookahead=0", "lookahead"), ("beta=-1", "beta"), ("steps=0", "steps"),
-     ("eval_every=0", "eval_every"), ("threads=0", "threads"), ("eval.episodes=0", "eval.episodes"),
-     ("eval.grid=1", "eval.grid"), ("adaptation.population=0", "adaptation.population"),
-     ("adaptation.lr=0", "adaptation.lr"), ("adaptation.epsilon=1.5", "adaptation.epsilon"),
-     ("adaptation.targets=later", "adaptation.targets"),
-     ("adaptation.target_network=soft", "adaptation.target_network"),
-     ("adaptation.tau=0", "adaptation.tau")],
+    [
+        ("lookahead=0", "lookahead"),
+        ("beta=-1", "beta"),
+        ("steps=0", "steps"),
+        ("eval_every=0", "eval_every"),
+        ("threads=0", "threads"),
+        ("eval.episodes=0", "eval.episodes"),
+        ("eval.grid=1", "eval.grid"),
+        ("adaptation.population=0", "adaptation.population"),
+        ("adaptation.lr=0", "adaptation.lr"),
+        ("adaptation.epsilon=1.5", "adaptation.epsilon"),
+        ("adaptation.targets=later", "adaptation.targets"),
+        ("adaptation.target_network=soft", "adaptation.target_network"),
+        ("adaptation.tau=0", "adaptation.tau"),
+    ],
 )
 def test_validate_rejects_bad_values_naming_the_key(compose_cfg, override, key):
     """validate() raises a one-line ConfigError that starts with the offending key."""

@@ -102,8 +102,9 @@ def test_collect_transitions_are_consecutive_within_episodes():
     np.testing.assert_array_equal(data.next_obs[:-1][same], data.obs[1:][same])
     assert np.all(np.diff(data.episode) >= 0) and data.episode.max() >= 2
     # and the recorded transitions obey the true dynamics
-    pred = MountainCarOracle()(torch.tensor(data.obs, dtype=torch.float64),
-                               torch.tensor(data.actions)).numpy()
+    pred = MountainCarOracle()(
+        torch.tensor(data.obs, dtype=torch.float64), torch.tensor(data.actions)
+    ).numpy()
     np.testing.assert_allclose(pred, data.next_obs, atol=1e-6)
 
 
@@ -149,8 +150,9 @@ def test_learned_forward_model_beats_no_change_baseline():
     torch.set_num_threads(1)
     data = collect_transitions(ENV, MountainCarHeuristic(), 5000, 0.3, 0, True)
     train, hold = split_by_episode(data, 0.2)
-    model = train_forward_model(train, 3, hidden=256, layers=3, lr=1e-3, epochs=30,
-                                batch_size=256, seed=0)
+    model = train_forward_model(
+        train, 3, hidden=256, layers=3, lr=1e-3, epochs=30, batch_size=256, seed=0
+    )
     errors = forward_model_errors(model, hold, 5, HALF_RANGE)
     start, _, future = lookahead_windows(hold, 1)
     baseline = float(np.sqrt((((future[:, 0] - start) / HALF_RANGE) ** 2).mean()))
@@ -164,8 +166,14 @@ def test_learned_forward_model_beats_no_change_baseline():
 def test_learned_forward_model_is_cached(tmp_path):
     """learned() trains once per configuration and reloads the same weights from the cache."""
     policy = MountainCarHeuristic()
-    kwargs = dict(policy_key={"_target_": "heuristic"}, cache_dir=str(tmp_path), transitions=400,
-                  hidden=16, layers=1, epochs=1)
+    kwargs = dict(
+        policy_key={"_target_": "heuristic"},
+        cache_dir=str(tmp_path),
+        transitions=400,
+        hidden=16,
+        layers=1,
+        epochs=1,
+    )
     first = learned(ENV, policy, **kwargs)
     entries = list((tmp_path / "forward_model").glob("*/model.pt"))
     assert len(entries) == 1

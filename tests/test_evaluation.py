@@ -29,8 +29,9 @@ def exact_inverse(obs_plus: torch.Tensor) -> torch.Tensor:
 
 @pytest.fixture(scope="module")
 def evaluator() -> Evaluator:
-    return Evaluator(ENV, SPEC, SWAP, MountainCarHeuristic(), normalise, episodes=4, seed=100,
-                     grid=15)
+    return Evaluator(
+        ENV, SPEC, SWAP, MountainCarHeuristic(), normalise, episodes=4, seed=100, grid=15
+    )
 
 
 def test_perfect_translator_recovers_exactly(evaluator):
@@ -58,6 +59,7 @@ def test_constant_translator_agrees_only_by_chance(evaluator):
 
 def test_gt_error_per_dimension_is_in_normalised_old_units(evaluator):
     """A translator off by a known amount in one dimension reports exactly that error there."""
+
     def shifted(o):
         x = exact_inverse(o)
         return x + torch.tensor([0.09, 0.0])  # 0.1 half-ranges off in position only
@@ -70,8 +72,9 @@ def test_gt_error_per_dimension_is_in_normalised_old_units(evaluator):
 
 def test_grid_policy_map_matches_source_for_perfect_translator(evaluator):
     """The translated policy map π(μ(g⁺(s))) is the source map when μ is exact."""
-    np.testing.assert_array_equal(evaluator.grid_translated_actions(exact_inverse),
-                                  evaluator.grid_actions)
+    np.testing.assert_array_equal(
+        evaluator.grid_translated_actions(exact_inverse), evaluator.grid_actions
+    )
     assert evaluator.grid_actions.shape == (15 * 15,)
 
 

@@ -9,23 +9,38 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-SUMMARY_KEYS = {"source_return", "final_return", "final_agreement", "final_gt_error",
-                "recovered_at_end", "steps_to_recovery", "env_steps", "wall_s",
-                "env_steps_per_s", "config"}
+SUMMARY_KEYS = {
+    "source_return",
+    "final_return",
+    "final_agreement",
+    "final_gt_error",
+    "recovered_at_end",
+    "steps_to_recovery",
+    "env_steps",
+    "wall_s",
+    "env_steps_per_s",
+    "config",
+}
 FAST = ["policy=heuristic", "forward_model=oracle", "eval.episodes=3", "eval.grid=11"]
 
 
 def test_single_run_writes_summary_metrics_and_offline_wandb_run(launch, tmp_path):
     """The README's fast command finishes and leaves summary.json, metrics.csv and a W&B run."""
     out = tmp_path / "run"
-    proc = launch(*FAST, "steps=300", "eval_every=100", f"cache_dir={tmp_path / 'cache'}",
-                  f"hydra.run.dir={out}")
+    proc = launch(
+        *FAST,
+        "steps=300",
+        "eval_every=100",
+        f"cache_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={out}",
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= SUMMARY_KEYS
     assert summary["status"] == "finished" and summary["env_steps"] == 300
     assert summary["config"]["steps"] == 300 and summary["config"]["policy"]["_target_"].endswith(
-        "MountainCarHeuristic")
+        "MountainCarHeuristic"
+    )
     assert summary["source_return"] > -200 and summary["env_steps_per_s"] > 0
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["env_steps"]) for r in rows] == [0, 100, 200, 300]
@@ -39,8 +54,15 @@ def test_single_run_writes_summary_metrics_and_offline_wandb_run(launch, tmp_pat
 def test_multirun_sweep_writes_one_job_dir_per_value(launch, tmp_path):
     """`-m lookahead=1,3` runs two independent jobs, each with its own summary and W&B run."""
     sweep = tmp_path / "sweep"
-    proc = launch("-m", "lookahead=1,3", *FAST, "steps=200", "eval_every=100",
-                  f"cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={sweep}")
+    proc = launch(
+        "-m",
+        "lookahead=1,3",
+        *FAST,
+        "steps=200",
+        "eval_every=100",
+        f"cache_dir={tmp_path / 'cache'}",
+        f"hydra.sweep.dir={sweep}",
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     jobs = sorted(p for p in sweep.iterdir() if p.is_dir())
     assert [p.name for p in jobs] == ["0", "1"]
@@ -57,8 +79,14 @@ def test_multirun_sweep_writes_one_job_dir_per_value(launch, tmp_path):
 def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, override, key):
     """A bad value stops launch.py before any work with one stderr line naming the key."""
     out = tmp_path / "bad"
-    proc = launch(*FAST, "logger=none", override, f"cache_dir={tmp_path / 'cache'}",
-                  f"hydra.run.dir={out}", timeout=120)
+    proc = launch(
+        *FAST,
+        "logger=none",
+        override,
+        f"cache_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={out}",
+        timeout=120,
+    )
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
@@ -70,9 +98,16 @@ def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, override,
 def test_custom_perturbation_from_pythonpath(launch, tmp_path):
     """perturbation=custom with a user module on PYTHONPATH runs with a 3-sensor encoding."""
     out = tmp_path / "custom"
-    proc = launch(*FAST, "logger=none", "perturbation=custom",
-                  "perturbation.fn=custom_perturbations.three_features", "steps=50",
-                  "eval_every=50", f"cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={out}")
+    proc = launch(
+        *FAST,
+        "logger=none",
+        "perturbation=custom",
+        "perturbation.fn=custom_perturbations.three_features",
+        "steps=50",
+        "eval_every=50",
+        f"cache_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={out}",
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "finished"

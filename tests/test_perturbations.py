@@ -24,13 +24,12 @@ def _perturbations():
 
 
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
+@pytest.mark.filterwarnings("ignore:.*Box observation space m.*infinity")  # custom: unknown range
 @pytest.mark.parametrize("name", ["identity", "swap_scale", "custom"])
 @pytest.mark.parametrize("full_state_init", [False, True])
 def test_wrapped_env_passes_gymnasium_checker(name, full_state_init):
-    """Every shipped perturbation yields an env that gymnasium's own checker accepts.
-
-    The close check re-creates the env from ``env.spec``; that is tested on its own below.
-    """
+    """Every shipped perturbation yields an env that gymnasium's own checker accepts."""
+    # The close check re-creates the env from env.spec: tested on its own below.
     env = make_env(ENV, _perturbations()[name], full_state_init=full_state_init)
     check_env(env, skip_render_check=True, skip_close_check=True)
     env.close()

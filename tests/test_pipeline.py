@@ -11,8 +11,14 @@ import torch
 from gsrl.config import ConfigError
 from gsrl.pipeline import checkpoint_steps, run
 
-FAST = ["policy=heuristic", "forward_model=oracle", "logger=none", "eval.episodes=3",
-        "eval.grid=21", "eval.policy_maps=1"]
+FAST = [
+    "policy=heuristic",
+    "forward_model=oracle",
+    "logger=none",
+    "eval.episodes=3",
+    "eval.grid=21",
+    "eval.policy_maps=1",
+]
 
 
 def read_metrics(path):
@@ -21,12 +27,11 @@ def read_metrics(path):
 
 
 def test_translator_learns_swap_scale_without_ground_truth(compose_cfg, tmp_path):
-    """GSRL with the oracle learns the paper's affine re-encoding within 3000 real steps.
-
-    Measured (seed 2, robust preset): grid gt error 0.60 -> 0.16, visited gt error 0.09,
-    agreement 0.31 -> 0.96, return -200 -> -121 (source -120). The visited-state error starts low
-    because an untrained translator leaves the car at the bottom of the valley, near the centre.
-    """
+    """GSRL with the oracle learns the paper's affine re-encoding within 3000 real steps."""
+    # Measured (seed 2, robust preset, 2f59a5e): grid gt error 0.60 -> 0.16, visited gt error
+    # 0.087 -> 0.091, agreement 0.31 -> 0.96, return -200 -> -121 (source -120). The visited-state
+    # error is already low at step 0 (an untrained translator leaves the car at the bottom of the
+    # valley, near the centre of the box), so "much lower than at step 0" is judged on the grid.
     cfg = compose_cfg(*FAST, "perturbation=swap_scale", "steps=3000", "eval_every=500", "seed=2")
     summary = run(cfg, output_dir=tmp_path / "out")
     rows = read_metrics(tmp_path / "out" / "metrics.csv")
@@ -49,12 +54,14 @@ def test_run_writes_outputs_and_is_reproducible(compose_cfg, tmp_path):
     for out in ("a", "b"):
         names = {p.name for p in (tmp_path / out).iterdir()}
         assert {"metrics.csv", "summary.json", "translator.pt", "policy_maps.png"} <= names
-    drop = {"time/wall_s"}
-    rows_a = [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / "a" /
-                                                                                   "metrics.csv")]
-    rows_b = [{k: v for k, v in r.items() if k not in drop} for r in read_metrics(tmp_path / "b" /
-                                                                                   "metrics.csv")]
-    assert rows_a == rows_b and len(rows_a) == 3
+
+    def rows(out):  # everything but the wall clock
+        return [
+            {k: v for k, v in r.items() if k != "time/wall_s"}
+            for r in read_metrics(tmp_path / out / "metrics.csv")
+        ]
+
+    assert rows("a") == rows("b") and len(rows("a")) == 3
     wa = torch.load(tmp_path / "a" / "translator.pt")
     wb = torch.load(tmp_path / "b" / "translator.pt")
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)

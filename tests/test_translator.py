@@ -83,8 +83,9 @@ def test_running_norm_matches_batch_statistics():
 def test_translate_equals_forward_member(normalise_input):
     """translate(obs, m) (the acting path) equals forward(obs)[m] (the training path)."""
     torch.manual_seed(4)
-    tr = Translator(new_dim=3, old_low=LOW, old_high=HIGH, hidden=32, members=5,
-                    normalise_input=normalise_input)
+    tr = Translator(
+        new_dim=3, old_low=LOW, old_high=HIGH, hidden=32, members=5, normalise_input=normalise_input
+    )
     tr.input_norm.update(torch.randn(200, 3) * torch.tensor([5.0, 0.1, 1.0]) + 2.0)
     obs = torch.randn(17, 3)
     full = tr(obs)
@@ -96,8 +97,9 @@ def test_translate_equals_forward_member(normalise_input):
 def test_old_unit_normalisation_round_trips():
     """Outputs live in normalised old units: centre maps to 0, the box edges to ±1."""
     tr = Translator(new_dim=2, old_low=LOW, old_high=HIGH)
-    torch.testing.assert_close(tr.to_normalised(torch.stack([LOW, HIGH])),
-                               torch.tensor([[-1.0, -1.0], [1.0, 1.0]]))
+    torch.testing.assert_close(
+        tr.to_normalised(torch.stack([LOW, HIGH])), torch.tensor([[-1.0, -1.0], [1.0, 1.0]])
+    )
     y = torch.randn(10, 2)
     torch.testing.assert_close(tr.to_normalised(tr.to_old(y)), y)
     # a fresh translator (zero biases) starts at the centre of the old box for a centred input
