@@ -50,9 +50,7 @@ class AdaptationSettings:
     selection_ema: float = 0.02  # weight of the newest loss in each member's running loss
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
-    reinit_patience: int = (
-        1000  # updates a member gets after a (re)start before it can be restarted
-    )
+    reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
 
 
 class WindowBuffer:
@@ -214,9 +212,7 @@ class GSRL:
         tr = self.translator
         members, batch = tr.members, start.shape[0]
         x0 = tr.to_old(self.target_mu(tr.standardise(start)))
-        future = rollout(
-            self.forward_model, x0.reshape(members * batch, -1), actions.repeat(members, 1)
-        )
+        future = rollout(self.forward_model, x0.reshape(members * batch, -1), actions.repeat(members, 1))
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
     def update(self) -> None:
@@ -249,9 +245,7 @@ class GSRL:
         self.updates += 1
         if self.s.target_network == "polyak":
             with torch.no_grad():
-                torch._foreach_lerp_(
-                    list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau
-                )
+                torch._foreach_lerp_(list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau)
         total = total.detach()
         self._select(total)
         trans, rec = trans.detach(), rec.detach()
@@ -268,10 +262,7 @@ class GSRL:
         self.running_loss = torch.where(fresh, total, (1 - a) * self.running_loss + a * total)
         self.member_age += 1
         best = int(torch.argmin(self.running_loss))
-        if (
-            self.running_loss[best]
-            < (1 - self.s.selection_margin) * self.running_loss[self.selected]
-        ):
+        if self.running_loss[best] < (1 - self.s.selection_margin) * self.running_loss[self.selected]:
             self.selected = best
         if self.s.reinit_ratio > 0:
             self._restart_stuck()
@@ -279,9 +270,7 @@ class GSRL:
     def _restart_stuck(self) -> None:
         """Give members stuck far above the best loss a fresh start (judged by own losses only)."""
         best = self.running_loss.min()
-        stuck = (self.running_loss > self.s.reinit_ratio * best) & (
-            self.member_age >= self.s.reinit_patience
-        )
+        stuck = (self.running_loss > self.s.reinit_ratio * best) & (self.member_age >= self.s.reinit_patience)
         stuck[self.selected] = False
         if not stuck.any():
             return

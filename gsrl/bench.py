@@ -120,9 +120,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         *args.override,
     ]
     configs = {
-        f"{p}+{f}": [f"policy={p}", f"forward_model={f}"]
-        for p in args.policies
-        for f in args.forward_models
+        f"{p}+{f}": [f"policy={p}", f"forward_model={f}"] for p in args.policies for f in args.forward_models
     }
     # Build each configuration's cached policy and forward model once, before the parallel jobs.
     for overrides in configs.values():
@@ -136,9 +134,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for name, overrides in configs.items()
             for seed in range(args.seeds)
         }
-        summaries = {
-            name: [futures[(name, s)].result() for s in range(args.seeds)] for name in configs
-        }
+        summaries = {name: [futures[(name, s)].result() for s in range(args.seeds)] for name in configs}
     results = {name: aggregate(s) for name, s in summaries.items()}
     report = {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -180,9 +176,7 @@ def compose_and_warm(overrides: list[str]) -> None:
 
     cfg = compose(overrides)
     policy = build_policy(cfg)
-    instantiate(cfg.forward_model)(
-        policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
-    )
+    instantiate(cfg.forward_model)(policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir)
 
 
 if __name__ == "__main__":

@@ -69,8 +69,7 @@ def oracle(
 
     if env_id not in ORACLES:
         raise ConfigError(
-            f"forward_model=oracle has no true dynamics for env.id={env_id!r}; "
-            f"allowed: {sorted(ORACLES)}"
+            f"forward_model=oracle has no true dynamics for env.id={env_id!r}; allowed: {sorted(ORACLES)}"
         )
     return ORACLES[env_id]()
 
@@ -87,9 +86,7 @@ class LearnedForwardModel(nn.Module):
             blocks += [nn.Linear(a, b), nn.ReLU()]
         self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], obs_dim))
         for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
-            self.register_buffer(
-                name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim)
-            )
+            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
 
     def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
         """Fit input/output shifts and scales on the training split."""
@@ -188,9 +185,7 @@ def train_forward_model(
     return model.eval().requires_grad_(False)
 
 
-def lookahead_windows(
-    data: Transitions, lookahead: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lookahead_windows(data: Transitions, lookahead: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All (start obs, λ actions, λ true next obs) windows that stay inside one episode."""
     n = len(data.obs) - lookahead + 1
     if n <= 0:
@@ -265,9 +260,7 @@ def learned(
     def build(path: Path) -> None:
         data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
         train, _ = split_by_episode(data, holdout)
-        model = train_forward_model(
-            train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed
-        )
+        model = train_forward_model(train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
         torch.save({"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1]}, path)
 
     path = cached_artifact(cache_dir, "forward_model", key, "model.pt", build)

@@ -88,9 +88,7 @@ class Evaluator:
         self.source_return = float(source.returns.mean())
         self.source_return_std = float(source.returns.std())
 
-    def grid_translated_actions(
-        self, translate: Callable[[torch.Tensor], torch.Tensor]
-    ) -> np.ndarray:
+    def grid_translated_actions(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
         """π(μ(g⁺(s))) on the state grid: figure 7's policy map."""
         return self.policy.act(translate(self.grid_new)).numpy()
 
@@ -101,9 +99,7 @@ class Evaluator:
             eps = run_episodes(
                 self.env_id, self.perturbation, act, self.seeds, self.spec, self.max_episode_steps
             )
-            visited_err = self._errors(
-                translate(torch.as_tensor(eps.observations)), eps.old_observations
-            )
+            visited_err = self._errors(translate(torch.as_tensor(eps.observations)), eps.old_observations)
             grid_err = self._errors(translate(self.grid_new), self.grid_old)
             agreement = float((self.grid_translated_actions(translate) == self.grid_actions).mean())
         metrics = {

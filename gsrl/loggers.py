@@ -48,9 +48,7 @@ class MetricsCSV:
 class NullLogger:
     """``logger=none``: nothing beyond the local files."""
 
-    def start(
-        self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None
-    ) -> None:
+    def start(self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None) -> None:
         pass
 
     def log(self, metrics: dict[str, Any], step: int) -> None:
@@ -94,16 +92,12 @@ class WandbLogger(NullLogger):
         try:
             return fn(*args, **kwargs)
         except Exception as exc:  # wandb must never break a run: warn and go on without it
-            warnings.warn(
-                f"wandb {what} failed, continuing with local files only: {exc}", stacklevel=3
-            )
+            warnings.warn(f"wandb {what} failed, continuing with local files only: {exc}", stacklevel=3)
             if what == "init":
                 self.run = None
             return None
 
-    def start(
-        self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None
-    ) -> None:
+    def start(self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None) -> None:
         import wandb
 
         settings = dict(self.settings)

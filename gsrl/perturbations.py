@@ -42,8 +42,7 @@ class Linear:
         self.offset = np.zeros(rows) if offset is None else np.asarray(offset, dtype=np.float64)
         if self.offset.shape != (rows,):
             raise ConfigError(
-                f"perturbation.offset must have {rows} entries (one per matrix row), "
-                f"got {list(self.offset)}"
+                f"perturbation.offset must have {rows} entries (one per matrix row), got {list(self.offset)}"
             )
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -104,9 +103,7 @@ class Custom:
         try:
             out = self.fn(obs.copy())
         except Exception as exc:  # the user's function is foreign code: report it in one line
-            raise ConfigError(
-                f"perturbation.fn={self.path!r} raised {type(exc).__name__}: {exc}"
-            ) from None
+            raise ConfigError(f"perturbation.fn={self.path!r} raised {type(exc).__name__}: {exc}") from None
         if not isinstance(out, np.ndarray | list | tuple | float | int | np.floating):
             raise ConfigError(
                 f"perturbation.fn={self.path!r} returned {type(out).__name__}; expected np.ndarray"
@@ -117,9 +114,7 @@ class Custom:
                 f"perturbation.fn={self.path!r} returned shape {out.shape}; expected a 1-D array"
             )
         if not np.all(np.isfinite(out)):
-            raise ConfigError(
-                f"perturbation.fn={self.path!r} returned a non-finite value {out.tolist()}"
-            )
+            raise ConfigError(f"perturbation.fn={self.path!r} returned a non-finite value {out.tolist()}")
         return out
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,9 +132,7 @@ class PerturbationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArg
         self.perturbation = perturbation
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box):
-            raise ConfigError(
-                f"perturbation needs a Box observation space, got {type(space).__name__}"
-            )
+            raise ConfigError(f"perturbation needs a Box observation space, got {type(space).__name__}")
         bounds = getattr(perturbation, "bounds", None)
         if bounds is None:
             probe = np.asarray(perturbation(space.sample()), dtype=np.float32)

@@ -96,9 +96,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
     )
     settings: AdaptationSettings = build(cfg.adaptation)
-    train_env = make_env(
-        cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps
-    )
+    train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
     old_space = make_env(cfg.env.id).observation_space
     if not (np.isfinite(old_space.low).all() and np.isfinite(old_space.high).all()):
         raise ConfigError(f"env.id={cfg.env.id!r} has unbounded old observations; not supported")
@@ -110,9 +108,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         members=settings.population,
         normalise_input=settings.normalise_input,
     )
-    agent = GSRL(
-        train_env, policy, forward_model, translator, settings, cfg.lookahead, cfg.beta, cfg.seed
-    )
+    agent = GSRL(train_env, policy, forward_model, translator, settings, cfg.lookahead, cfg.beta, cfg.seed)
     evaluator = Evaluator(
         cfg.env.id,
         spec,
@@ -132,9 +128,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         cfg.seed + 1,
         cfg.env.full_state_init,
     )
-    fm_errors = forward_model_errors(
-        forward_model, validation, cfg.lookahead, translator.half_range.numpy()
-    )
+    fm_errors = forward_model_errors(forward_model, validation, cfg.lookahead, translator.half_range.numpy())
 
     logger = build(cfg.logger) if cfg.logger else NullLogger()
     logger.start(resolved, out, name, group)
@@ -192,9 +186,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
                 bar.update(1)
                 if agent.env_steps % cfg.eval_every == 0 or agent.env_steps == cfg.steps:
                     evaluate()
-                    bar.set_postfix(
-                        ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}"
-                    )
+                    bar.set_postfix(ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}")
     except Diverged as exc:
         status = "diverged"
         summary["error"] = str(exc)

@@ -53,9 +53,7 @@ class SB3Policy:
     def __init__(self, path: str | Path, algo: str, env_id: str | None = None):
         path = Path(path).expanduser()
         if not path.is_file():
-            raise ConfigError(
-                f"policy.path={str(path)!r} does not exist; expected an SB3 .zip file"
-            )
+            raise ConfigError(f"policy.path={str(path)!r} does not exist; expected an SB3 .zip file")
         if not zipfile.is_zipfile(path):
             raise ConfigError(f"policy.path={str(path)!r} is not an SB3 zip file")
         cls = sb3_algorithm(algo)

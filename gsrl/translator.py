@@ -57,9 +57,7 @@ class RunningNorm(nn.Module):
         n, total = x.shape[0], self.count + x.shape[0]
         delta = x.mean(0) - self.mean
         batch_var = x.var(0, unbiased=False)
-        self.var.copy_(
-            (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
-        )
+        self.var.copy_((self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total)
         self.mean.add_(delta * n / total)
         self.count.copy_(total)
 

@@ -43,16 +43,12 @@ class Recorder(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_agent(
-    perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, **settings
-) -> GSRL:
+def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, **settings) -> GSRL:
     env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
     if record:
         env = Recorder(env)
     old = make_env(ENV).observation_space
-    s = AdaptationSettings(
-        **{"population": 2, "learning_starts": 50, "buffer_size": 10_000, **settings}
-    )
+    s = AdaptationSettings(**{"population": 2, "learning_starts": 50, "buffer_size": 10_000, **settings})
     torch.manual_seed(seed)
     translator = Translator(
         env.observation_space.shape[0],
@@ -225,9 +221,7 @@ def test_selection_switches_only_for_a_clear_improvement():
     """With selection_margin, the acting member changes only when another is that much better."""
     if "selection_margin" not in SETTING_NAMES:
         pytest.skip("this version of the loop has no selection hysteresis")
-    agent = make_agent(
-        population=2, selection_ema=1.0, selection_margin=0.1, learning_starts=10_000
-    )
+    agent = make_agent(population=2, selection_ema=1.0, selection_margin=0.1, learning_starts=10_000)
     agent._select(torch.tensor([1.0, 1.0]))
     assert agent.selected == 0
     agent._select(torch.tensor([1.0, 0.95]))  # 5 % better: keep acting with member 0

@@ -29,9 +29,7 @@ def test_builds_once_then_reuses(tmp_path):
     build = CountingBuild()
     key = {"env_id": "MountainCar-v0", "seed": 0}
     first = cached_artifact(tmp_path, "policy", key, "model.zip", build)
-    second = cached_artifact(
-        tmp_path, "policy", dict(reversed(list(key.items()))), "model.zip", build
-    )
+    second = cached_artifact(tmp_path, "policy", dict(reversed(list(key.items()))), "model.zip", build)
     assert build.calls == 1
     assert first == second and first.read_text() == "artifact"
     assert first.parent.parent == tmp_path / "policy"
@@ -97,9 +95,7 @@ def test_parallel_jobs_build_once(tmp_path):
     """Concurrent jobs asking for the same artifact build it exactly once (file lock)."""
     ctx = mp.get_context("fork")
     log = tmp_path / "builds.log"
-    procs = [
-        ctx.Process(target=_build_in_child, args=(str(tmp_path / "c"), str(log))) for _ in range(4)
-    ]
+    procs = [ctx.Process(target=_build_in_child, args=(str(tmp_path / "c"), str(log))) for _ in range(4)]
     for p in procs:
         p.start()
     for p in procs:

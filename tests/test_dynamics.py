@@ -134,9 +134,7 @@ def test_split_by_episode_is_disjoint_and_complete():
     assert train.episode.max() < hold.episode.min()
 
 
-@pytest.mark.parametrize(
-    "episodes, holdout, expected_held", [(10, 0.1, 1), (2, 0.1, 1), (4, 0.5, 2)]
-)
+@pytest.mark.parametrize("episodes, holdout, expected_held", [(10, 0.1, 1), (2, 0.1, 1), (4, 0.5, 2)])
 def test_split_by_episode_holds_out_the_requested_fraction(episodes, holdout, expected_held):
     """holdout is the fraction of *episodes* held out, and the training split is never empty."""
     data = _toy([6] * episodes)
@@ -150,9 +148,7 @@ def test_learned_forward_model_beats_no_change_baseline():
     torch.set_num_threads(1)
     data = collect_transitions(ENV, MountainCarHeuristic(), 5000, 0.3, 0, True)
     train, hold = split_by_episode(data, 0.2)
-    model = train_forward_model(
-        train, 3, hidden=256, layers=3, lr=1e-3, epochs=30, batch_size=256, seed=0
-    )
+    model = train_forward_model(train, 3, hidden=256, layers=3, lr=1e-3, epochs=30, batch_size=256, seed=0)
     errors = forward_model_errors(model, hold, 5, HALF_RANGE)
     start, _, future = lookahead_windows(hold, 1)
     baseline = float(np.sqrt((((future[:, 0] - start) / HALF_RANGE) ** 2).mean()))

@@ -29,9 +29,7 @@ def exact_inverse(obs_plus: torch.Tensor) -> torch.Tensor:
 
 @pytest.fixture(scope="module")
 def evaluator() -> Evaluator:
-    return Evaluator(
-        ENV, SPEC, SWAP, MountainCarHeuristic(), normalise, episodes=4, seed=100, grid=15
-    )
+    return Evaluator(ENV, SPEC, SWAP, MountainCarHeuristic(), normalise, episodes=4, seed=100, grid=15)
 
 
 def test_perfect_translator_recovers_exactly(evaluator):
@@ -72,9 +70,7 @@ def test_gt_error_per_dimension_is_in_normalised_old_units(evaluator):
 
 def test_grid_policy_map_matches_source_for_perfect_translator(evaluator):
     """The translated policy map π(μ(g⁺(s))) is the source map when μ is exact."""
-    np.testing.assert_array_equal(
-        evaluator.grid_translated_actions(exact_inverse), evaluator.grid_actions
-    )
+    np.testing.assert_array_equal(evaluator.grid_translated_actions(exact_inverse), evaluator.grid_actions)
     assert evaluator.grid_actions.shape == (15 * 15,)
 
 

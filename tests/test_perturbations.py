@@ -70,9 +70,7 @@ def test_custom_infers_shape_from_the_function():
     assert np.all(np.isinf(env.observation_space.high)) and np.all(env.observation_space.high > 0)
     obs, _ = env.reset(seed=0)
     state = env.unwrapped.state
-    np.testing.assert_allclose(
-        obs, [10 * state[1], state[0], state[0] * state[1]], rtol=1e-6, atol=1e-7
-    )
+    np.testing.assert_allclose(obs, [10 * state[1], state[0], state[0] * state[1]], rtol=1e-6, atol=1e-7)
 
 
 def test_swap_scale_maps_position_velocity_as_in_the_paper():
