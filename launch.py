@@ -16,7 +16,7 @@ register_configs()
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> float:
-    """Run one job and return the scalar a sweeper optimises (negative steps to recovery)."""
+    """Run one job and return the scalar a sweeper maximises (mean eval return over the run)."""
     try:
         summary = run(cfg)
     except ConfigError as exc:

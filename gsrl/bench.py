@@ -37,6 +37,7 @@ def compose(overrides: list[str]):
 
 def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
     """One benchmark job in a worker process (one torch thread)."""
+    os.environ["TQDM_DISABLE"] = "1"  # per-job progress bars would interleave in one terminal
     import torch
 
     from gsrl.pipeline import run
