@@ -242,20 +242,8 @@ def learned(
     seed: int = 0,
 ) -> LearnedForwardModel:
     """The cached learned forward model for this exact configuration, trained on first use."""
-    key = dict(
-        env_id=env_id,
-        policy=policy_key,
-        transitions=transitions,
-        epsilon=epsilon,
-        full_state_init=full_state_init,
-        holdout=holdout,
-        hidden=hidden,
-        layers=layers,
-        lr=lr,
-        epochs=epochs,
-        batch_size=batch_size,
-        seed=seed,
-    )
+    skip = ("policy", "policy_key", "cache_dir")
+    key = {name: value for name, value in locals().items() if name not in skip} | {"policy": policy_key}
 
     def build(path: Path) -> None:
         data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
