@@ -242,8 +242,8 @@ def learned(
     seed: int = 0,
 ) -> LearnedForwardModel:
     """The cached learned forward model for this exact configuration, trained on first use."""
-    skip = ("policy", "policy_key", "cache_dir")
-    key = {name: value for name, value in locals().items() if name not in skip} | {"policy": policy_key}
+    key = {name: value for name, value in locals().items() if name not in ("policy", "policy_key", "cache_dir")}
+    key["policy"] = policy_key
 
     def build(path: Path) -> None:
         data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
