@@ -242,7 +242,7 @@ def learned(
     seed: int = 0,
 ) -> LearnedForwardModel:
     """The cached learned forward model for this exact configuration, trained on first use."""
-    key = {name: value for name, value in locals().items() if name not in ("policy", "policy_key", "cache_dir")}
+    key = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir")}
     key["policy"] = policy_key
 
     def build(path: Path) -> None:
