@@ -42,12 +42,14 @@ class AdaptationSettings:
     gradient_steps: int = 1
     epsilon: float = 0.02
     targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
+    refresh_per_update: int = 0  # with stored targets: recompute this many sampled windows' targets
     target_network: str = "polyak"  # polyak | hard | off
     tau: float = 0.01
     target_update_every: int = 500  # env steps between hard copies
     normalise_input: bool = True
     huber_delta: float = 1.0
     selection_ema: float = 0.02  # weight of the newest loss in each member's running loss
+    scale_free_selection: bool = False  # score = translation loss / spread of the translations
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
@@ -227,10 +229,12 @@ class GSRL:
             )
             target = all_k[:, torch.arange(len(idx)), torch.from_numpy(k)]
         else:
+            self._refresh(idx[: self.s.refresh_per_update])
             target = torch.from_numpy(buf.targets[idx, :, k]).transpose(0, 1)  # (P, B, d)
         y = tr.encode(obs_plus)  # (P, B, d)
         d = self.s.huber_delta
-        trans = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean((1, 2))
+        per_dim = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean(1)  # (P, d)
+        trans = per_dim.mean(1)
         recon = tr.decode(y)
         rec = nn.functional.huber_loss(
             recon, tr.standardise(obs_plus).expand_as(recon), delta=d, reduction="none"
@@ -247,13 +251,27 @@ class GSRL:
             with torch.no_grad():
                 torch._foreach_lerp_(list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau)
         total = total.detach()
-        self._select(total)
+        if self.s.scale_free_selection:
+            # A translator that shrinks its outputs toward a fixed point of f looks consistent; dividing
+            # by the spread of its own translations makes the score blind to that shrinking.
+            spread = y.detach().var(1).clamp_min(1e-6)  # (P, d)
+            score = (per_dim.detach() / spread).mean(1) + self.beta * rec.detach()
+        else:
+            score = total
+        self._select(score)
         trans, rec = trans.detach(), rec.detach()
         self.last_losses = {
             "loss/translation": float(trans[self.selected]),
             "loss/reconstruction": float(rec[self.selected]),
             "loss/total": float(total[self.selected]),
         }
+
+    def _refresh(self, idx: np.ndarray) -> None:
+        """Recompute stored targets of these windows with the current target translator."""
+        if len(idx):
+            buf = self.buffer
+            fresh = self.targets(torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx]))
+            buf.targets[idx] = fresh.transpose(0, 1).numpy()
 
     def _select(self, total: torch.Tensor) -> None:
         """Act with the member whose running self-supervised loss is lowest (with hysteresis)."""

@@ -11,12 +11,14 @@ train_freq: 1
 gradient_steps: 1
 epsilon: 0.02
 targets: stored
+refresh_per_update: 0
 target_network: hard
 tau: 1.0
 target_update_every: 500
 normalise_input: false
 huber_delta: 1.0
 selection_ema: 0.02
+scale_free_selection: false
 selection_margin: 0.1
 reinit_ratio: 0.0
 reinit_patience: 1000

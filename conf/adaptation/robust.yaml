@@ -11,12 +11,14 @@ train_freq: 1
 gradient_steps: 1
 epsilon: 0.02
 targets: recompute
+refresh_per_update: 0
 target_network: polyak
 tau: 0.01
 target_update_every: 500
 normalise_input: true
 huber_delta: 1.0
 selection_ema: 0.02
+scale_free_selection: true
 selection_margin: 0.1
 reinit_ratio: 2.0
 reinit_patience: 1000
