@@ -5,8 +5,8 @@ defaults:
   - env: mountain_car
   - perturbation: swap_scale
   - policy: dqn
+  - forward_model: learned
   - adaptation: robust
-  - forward_model: learned   # after adaptation: the learned model adjusts adaptation.targets
   - logger: wandb
   - _self_
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from gsrl.dynamics import ForwardModel, rollout
+from gsrl.dynamics import ForwardModel, rollout, rollout_to
 from gsrl.policies import Policy
 from gsrl.translator import PopulationMLP, Translator
 
@@ -217,17 +217,28 @@ class GSRL:
         future = rollout(self.forward_model, x0.reshape(members * batch, -1), actions.repeat(members, 1))
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
+    @torch.no_grad()
+    def pair_targets(self, start: np.ndarray, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
+        """ô_{s+k+1} for sampled pairs only, every member: (P, B, d) in normalised old units."""
+        tr = self.translator
+        x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, B, d)
+        members, batch = x0.shape[:2]
+        steps = torch.from_numpy(k + 1).repeat(members)
+        final = rollout_to(
+            self.forward_model,
+            x0.reshape(members * batch, -1),
+            torch.from_numpy(actions).repeat(members, 1),
+            steps,
+        )
+        return tr.to_normalised(final).reshape(members, batch, -1)
+
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
         buf, tr = self.buffer, self.translator
         idx, k = buf.sample(self.rng, self.s.batch_size)
         obs_plus = torch.from_numpy(buf.future[idx, k])  # (B, d⁺): o⁺_{s+k+1}
         if buf.targets is None:
-            horizon = int(k.max()) + 1
-            all_k = self.targets(
-                torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx, :horizon])
-            )
-            target = all_k[:, torch.arange(len(idx)), torch.from_numpy(k)]
+            target = self.pair_targets(buf.start[idx], buf.actions[idx], k)
         else:
             self._refresh(idx[: self.s.refresh_per_update])
             target = torch.from_numpy(buf.targets[idx, :, k]).transpose(0, 1)  # (P, B, d)

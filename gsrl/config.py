@@ -72,8 +72,9 @@ def validate(cfg: DictConfig) -> None:
     _require(0 <= ad.epsilon <= 1, "adaptation.epsilon", ad.epsilon, "must be in [0, 1]")
     targets = ("recompute", "stored")
     _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
-    _require(ad.refresh_per_update >= 0, "adaptation.refresh_per_update", ad.refresh_per_update,
-             "must be >= 0")
+    _require(
+        ad.refresh_per_update >= 0, "adaptation.refresh_per_update", ad.refresh_per_update, "must be >= 0"
+    )
     modes = ("polyak", "hard", "off")
     _require(
         ad.target_network in modes,

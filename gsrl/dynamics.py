@@ -209,6 +209,28 @@ def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> 
     return torch.stack(preds, dim=1)
 
 
+@torch.no_grad()
+def rollout_to(
+    model: ForwardModel, start: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
+) -> torch.Tensor:
+    """Each row's prediction after its own number of ``steps`` (1..λ): (B, d).
+
+    A fused rollout (the oracle) runs all λ steps and picks; a network shrinks the batch as rows
+    finish, which halves its cost on average for uniformly drawn horizons.
+    """
+    if hasattr(model, "rollout"):
+        return model.rollout(start, actions[:, : int(steps.max())])[torch.arange(len(start)), steps - 1]
+    order = torch.argsort(steps, descending=True)
+    steps_sorted, obs, acts = steps[order], start[order], actions[order]
+    final = torch.empty_like(start)
+    for j in range(int(steps_sorted[0])):
+        active = int((steps_sorted > j).sum())
+        obs = model(obs[:active], acts[:active, j])
+        done = torch.nonzero(steps_sorted[:active] == j + 1).squeeze(1)
+        final[order[done]] = obs[done]
+    return final
+
+
 def forward_model_errors(
     model: ForwardModel, data: Transitions, lookahead: int, scale: np.ndarray
 ) -> dict[str, float]:

@@ -1,24 +1,16 @@
-# @package _global_
 # The paper's forward model: MLP 3×256 ReLU on [o, one-hot a] -> Δo, normalised, MSE, Adam.
 # Trained on old-encoding transitions of the source policy (ε-greedy), cached per configuration.
-forward_model:
-  _target_: gsrl.dynamics.learned
-  _partial_: true
-  env_id: ${env.id}
-  cache_dir: ${cache_dir}
-  transitions: 50000
-  epsilon: 0.3
-  full_state_init: ${env.full_state_init}
-  holdout: 0.1
-  hidden: 256
-  layers: 3
-  lr: 0.001
-  epochs: 30
-  batch_size: 256
-  seed: 0
-# Rolling this MLP λ steps for every sampled pair and member costs ~40 ms per update, so with the
-# learned model targets are computed once per window (batched) and kept in a shorter buffer, which
-# bounds their staleness. Command-line overrides of adaptation.* still win.
-adaptation:
-  targets: stored
-  buffer_size: 2000
+_target_: gsrl.dynamics.learned
+_partial_: true
+env_id: ${env.id}
+cache_dir: ${cache_dir}
+transitions: 50000
+epsilon: 0.3
+full_state_init: ${env.full_state_init}
+holdout: 0.1
+hidden: 256
+layers: 3
+lr: 0.001
+epochs: 30
+batch_size: 256
+seed: 0
