@@ -100,6 +100,16 @@ class WindowBuffer:
         return idx, k
 
 
+def scale_free_score(
+    per_dim: torch.Tensor, translations: torch.Tensor, rec: torch.Tensor, beta: float
+) -> torch.Tensor:
+    """Members' selection score: translation loss per dimension over the spread of the member's own
+    translations, plus β × reconstruction. A translator that shrinks its outputs toward a fixed point
+    of f looks consistent under the raw loss; this score does not reward the shrinking."""
+    spread = translations.var(1).clamp_min(1e-6)  # (P, d) over the batch
+    return (per_dim / spread).mean(1) + beta * rec
+
+
 class GSRL:
     """One adaptation run: env interaction, window bookkeeping, target generation, updates."""
 
@@ -263,13 +273,8 @@ class GSRL:
                 torch._foreach_lerp_(list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau)
         total = total.detach()
         if self.s.scale_free_selection:
-            # A translator that shrinks its outputs toward a fixed point of f looks consistent; dividing
-            # by the spread of its own translations makes the score blind to that shrinking.
-            spread = y.detach().var(1).clamp_min(1e-6)  # (P, d)
-            score = (per_dim.detach() / spread).mean(1) + self.beta * rec.detach()
-        else:
-            score = total
-        self._select(score)
+            total = scale_free_score(per_dim.detach(), y.detach(), rec.detach(), self.beta)
+        self._select(total)
         trans, rec = trans.detach(), rec.detach()
         self.last_losses = {
             "loss/translation": float(trans[self.selected]),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.adaptation import GSRL, AdaptationSettings, Diverged
+from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, scale_free_score
 from gsrl.dynamics import MountainCarOracle, rollout
 from gsrl.envs import env_spec, make_env
 from gsrl.perturbations import Identity, Linear
@@ -306,3 +306,29 @@ def test_non_finite_loss_raises_diverged():
         agent.translator.mu.w2.fill_(float("nan"))
     with pytest.raises(Diverged, match="non-finite loss"):
         agent.update()
+
+
+def test_scale_free_score_ignores_shrinking_toward_a_point():
+    """Shrinking translations by c (quadratic loss shrinks by c²) leaves the selection score unchanged."""
+    torch.manual_seed(0)
+    y = torch.randn(3, 64, 2)
+    per_dim = torch.rand(3, 2) * 1e-2
+    rec = torch.rand(3)
+    base = scale_free_score(per_dim, y, rec, beta=1.0)
+    shrunk = scale_free_score(per_dim * 0.1**2, y * 0.1, rec, beta=1.0)
+    torch.testing.assert_close(base, shrunk)
+    raw_shrunk = per_dim.mean(1) * 0.1**2 + rec
+    assert (raw_shrunk < per_dim.mean(1) + rec).all()  # the raw loss would prefer the shrunk map
+
+
+def test_pair_targets_are_the_full_rollout_at_each_pairs_horizon():
+    """Targets for sampled (window, k) pairs equal the λ-step targets picked at k."""
+    agent = make_agent(population=3, lookahead=6, learning_starts=10_000)
+    for _ in range(200):
+        agent.step()
+    agent.flush()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(1), 40)
+    full = agent.targets(torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx]))
+    want = full[:, torch.arange(len(idx)), torch.from_numpy(k)]
+    torch.testing.assert_close(agent.pair_targets(buf.start[idx], buf.actions[idx], k), want)

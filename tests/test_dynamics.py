@@ -17,6 +17,7 @@ from gsrl.dynamics import (
     lookahead_windows,
     oracle,
     rollout,
+    rollout_to,
     split_by_episode,
     train_forward_model,
 )
@@ -182,3 +183,25 @@ def test_learned_forward_model_is_cached(tmp_path):
     assert torch.isfinite(second(obs, torch.tensor([2]))).all()
     learned(ENV, policy, **{**kwargs, "epochs": 2})
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2
+
+
+class _Unfused:
+    """The oracle's dynamics without its fused rollout: exercises the shrinking-batch path."""
+
+    def __init__(self):
+        self.oracle = MountainCarOracle()
+
+    def __call__(self, obs, action):
+        return self.oracle(obs, action)
+
+
+@pytest.mark.parametrize("model", [MountainCarOracle(), _Unfused()], ids=["fused", "network-like"])
+def test_rollout_to_stops_each_row_at_its_own_horizon(model):
+    """rollout_to(start, actions, steps)[i] is the full rollout's prediction after steps[i] steps."""
+    gen = torch.Generator().manual_seed(0)
+    low, high = torch.tensor([-1.2, -0.07]), torch.tensor([0.6, 0.07])
+    start = (low + (high - low) * torch.rand(64, 2, generator=gen)).double()
+    actions = torch.randint(0, 3, (64, 8), generator=gen)
+    steps = torch.randint(1, 9, (64,), generator=gen)
+    want = rollout(MountainCarOracle(), start, actions)[torch.arange(64), steps - 1]
+    torch.testing.assert_close(rollout_to(model, start, actions, steps), want)
