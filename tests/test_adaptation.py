@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -18,7 +16,6 @@ from gsrl.translator import Translator
 
 ENV = "MountainCar-v0"
 SPEC = env_spec(ENV)
-SETTING_NAMES = {f.name for f in dataclasses.fields(AdaptationSettings)}
 PERTURBATIONS = {"identity": Identity, "swap_scale": lambda: Linear([[0.0, 2.0], [0.5, 0.0]])}
 
 
@@ -90,8 +87,6 @@ def replay(perturbation: str, max_steps: int, seed: int, episodes: list[dict]):
 
 def window_masks(buf) -> np.ndarray:
     """(size, λ) bool: which steps of each stored window are real (the buffer stores lengths)."""
-    if hasattr(buf, "mask"):
-        return buf.mask[: buf.size]
     return np.arange(buf.actions.shape[1])[None] < buf.length[: buf.size, None]
 
 
@@ -205,8 +200,7 @@ def test_stored_targets_are_computed_at_insertion():
 
 def test_selection_picks_lowest_running_loss():
     """_select keeps an EMA of each member's loss and acts with the argmin (no hysteresis)."""
-    extra = {"selection_margin": 0.0} if "selection_margin" in SETTING_NAMES else {}
-    agent = make_agent(population=3, selection_ema=0.5, learning_starts=10_000, **extra)
+    agent = make_agent(population=3, selection_ema=0.5, learning_starts=10_000, selection_margin=0.0)
     agent._select(torch.tensor([3.0, 1.0, 2.0]))
     torch.testing.assert_close(agent.running_loss, torch.tensor([3.0, 1.0, 2.0]))
     assert agent.selected == 1
@@ -219,8 +213,6 @@ def test_selection_picks_lowest_running_loss():
 
 def test_selection_switches_only_for_a_clear_improvement():
     """With selection_margin, the acting member changes only when another is that much better."""
-    if "selection_margin" not in SETTING_NAMES:
-        pytest.skip("this version of the loop has no selection hysteresis")
     agent = make_agent(population=2, selection_ema=1.0, selection_margin=0.1, learning_starts=10_000)
     agent._select(torch.tensor([1.0, 1.0]))
     assert agent.selected == 0
@@ -235,7 +227,7 @@ def test_selection_switches_only_for_a_clear_improvement():
 def test_updates_keep_the_selected_member_near_the_lowest_running_loss():
     """During training the acting member's running loss is within the margin of the best."""
     agent = make_agent(population=4)
-    margin = getattr(agent.s, "selection_margin", 0.0)
+    margin = agent.s.selection_margin
     for _ in range(150):
         agent.step()
         if agent.updates:
@@ -247,8 +239,6 @@ def test_updates_keep_the_selected_member_near_the_lowest_running_loss():
 
 def test_restart_reinitialises_only_stuck_members():
     """Members far above the best loss (and old enough) restart; the acting member never does."""
-    if "reinit_ratio" not in SETTING_NAMES:
-        pytest.skip("this version of the loop does not restart members")
     agent = make_agent(
         population=4,
         selection_ema=1.0,
