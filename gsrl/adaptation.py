@@ -35,6 +35,8 @@ class AdaptationSettings:
     population: int = 1
     hidden: int = 128
     lr: float = 1e-3
+    lr_final: float | None = None  # if set, lr decays linearly to this value over lr_decay_steps
+    lr_decay_steps: int = 10_000  # env steps (the robust preset ties it to the run's budget)
     batch_size: int = 64
     buffer_size: int = 10_000
     learning_starts: int = 200
@@ -264,6 +266,9 @@ class GSRL:
         loss = total.sum()
         if not torch.isfinite(loss):
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
+        if self.s.lr_final is not None:
+            progress = min(1.0, self.env_steps / self.s.lr_decay_steps)
+            self.optimiser.param_groups[0]["lr"] = self.s.lr + (self.s.lr_final - self.s.lr) * progress
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
         self.optimiser.step()

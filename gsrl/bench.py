@@ -20,6 +20,14 @@ from typing import Any
 
 import numpy as np
 
+PER_SEED_KEYS = (
+    "status",
+    "steps_to_recovery",
+    "recovered_at_end",
+    "final_return",
+    "final_agreement",
+    "error",
+)
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
@@ -36,27 +44,41 @@ def compose(overrides: list[str]):
 
 
 def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
-    """One benchmark job in a worker process (one torch thread)."""
+    """One benchmark job in a worker process (one torch thread); a crash is reported, not raised."""
     os.environ["TQDM_DISABLE"] = "1"  # per-job progress bars would interleave in one terminal
     import torch
 
     from gsrl.pipeline import run
 
     torch.set_num_threads(1)
-    summary = run(compose(overrides), output_dir=output_dir)
+    try:
+        summary = run(compose(overrides), output_dir=output_dir)
+    except Exception as exc:  # one broken job must not lose the others' results
+        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
     summary.pop("config", None)
     return summary
 
 
-def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+def aggregate(all_summaries: list[dict[str, Any]]) -> dict[str, Any]:
     """Success rate, median/IQR steps to recovery, throughput over a configuration's seeds."""
+    summaries = [s for s in all_summaries if s["status"] != "failed"] or [
+        {
+            "steps_to_recovery": None,
+            "recovered_at_end": False,
+            "env_steps_per_s": float("nan"),
+            "wall_s": float("nan"),
+            "final_return": float("nan"),
+            "source_return": float("nan"),
+        }
+    ]
     steps = np.array(
         [s["steps_to_recovery"] for s in summaries if s["steps_to_recovery"] is not None],
         dtype=float,
     )
     q = np.percentile(steps, [25, 50, 75]) if len(steps) else [None] * 3
     return {
-        "seeds": len(summaries),
+        "seeds": len(all_summaries),
+        "failed_jobs": len(all_summaries) - len([s for s in all_summaries if s["status"] != "failed"]),
         "recovered_at_end": int(sum(bool(s["recovered_at_end"]) for s in summaries)),
         "ever_recovered": len(steps),
         "median_steps_to_recovery": None if q[1] is None else float(q[1]),
@@ -77,13 +99,14 @@ def table(results: dict[str, dict[str, Any]]) -> str:
     ]
     for name, r in results.items():
         iqr = r["iqr_steps_to_recovery"]
+        failed = f" ({r['failed_jobs']} failed)" if r["failed_jobs"] else ""
         med = (
             "never"
             if r["median_steps_to_recovery"] is None
             else (f"{r['median_steps_to_recovery']:.0f} ({iqr[0]:.0f}–{iqr[1]:.0f})")
         )
         lines.append(
-            f"| {name} | {r['recovered_at_end']}/{r['seeds']} | {med} | "
+            f"| {name} | {r['recovered_at_end']}/{r['seeds']}{failed} | {med} | "
             f"{r['median_env_steps_per_s']:.0f} | {r['final_return_mean']:.1f} "
             f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |"
         )
@@ -144,21 +167,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "base_overrides": base,
         "total_wall_s": time.perf_counter() - started,
         "results": results,
-        "per_seed": {
-            n: [
-                {
-                    k: s[k]
-                    for k in (
-                        "steps_to_recovery",
-                        "recovered_at_end",
-                        "final_return",
-                        "final_agreement",
-                    )
-                }
-                for s in v
-            ]
-            for n, v in summaries.items()
-        },
+        "per_seed": {n: [{k: s.get(k) for k in PER_SEED_KEYS} for s in v] for n, v in summaries.items()},
     }
     (out / "bench.json").write_text(json.dumps(report, indent=2))
     print(table(results))

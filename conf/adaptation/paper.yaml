@@ -4,6 +4,8 @@ _target_: gsrl.adaptation.AdaptationSettings
 population: 1
 hidden: 128
 lr: 0.001
+lr_final: null
+lr_decay_steps: ${steps}
 batch_size: 16
 buffer_size: 10000
 learning_starts: 16

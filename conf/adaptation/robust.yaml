@@ -4,6 +4,8 @@ _target_: gsrl.adaptation.AdaptationSettings
 population: 8
 hidden: 128
 lr: 0.003
+lr_final: null
+lr_decay_steps: ${steps}
 batch_size: 64
 buffer_size: 10000
 learning_starts: 200
