@@ -117,7 +117,7 @@ def test_adaptation_options_instantiate(compose_cfg, option):
     cfg = compose_cfg(f"adaptation={option}")
     settings = instantiate(cfg.adaptation)
     assert isinstance(settings, AdaptationSettings)
-    yaml = OmegaConf.to_container(cfg.adaptation)
+    yaml = OmegaConf.to_container(cfg.adaptation, resolve=True)
     yaml.pop("_target_")
     assert {k: getattr(settings, k) for k in yaml} == yaml
 
