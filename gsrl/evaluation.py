@@ -17,6 +17,7 @@ from gsrl.perturbations import ObsFn
 from gsrl.policies import Policy, policy_actions
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # observations (N, d) -> actions (N,)
+Actor = Callable[[torch.Tensor], torch.Tensor]  # new observations o⁺ (N, d⁺) -> greedy actions (N,)
 
 
 @dataclass
@@ -60,7 +61,11 @@ def run_episodes(
 
 
 class Evaluator:
-    """Computes every evaluation metric of a translator against the source policy's reference."""
+    """Evaluation metrics of a translator, or of any actor on o⁺, against the source policy's reference.
+
+    ``normalise`` (old observations -> normalised old units) is needed only for a translator's
+    ground-truth errors; an actor that is no translator (``method=retrain``) can pass ``None``.
+    """
 
     def __init__(
         self,
@@ -68,7 +73,7 @@ class Evaluator:
         spec: EnvSpec,
         perturbation: ObsFn,
         policy: Policy,
-        normalise: Callable[[torch.Tensor], torch.Tensor],
+        normalise: Callable[[torch.Tensor], torch.Tensor] | None,
         episodes: int,
         seed: int,
         grid: int,
@@ -88,28 +93,48 @@ class Evaluator:
         self.source_return = float(source.returns.mean())
         self.source_return_std = float(source.returns.std())
 
+    def translated_actor(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> Actor:
+        """o⁺ -> π(μ(o⁺)): the source policy acting through a translator."""
+        return lambda o: self.policy.act(translate(o))
+
+    def grid_actor_actions(self, act_new: Actor) -> np.ndarray:
+        """The actions of any actor on g⁺(s) over the state grid: a policy map."""
+        with torch.no_grad():
+            return act_new(self.grid_new).numpy()
+
     def grid_translated_actions(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
         """π(μ(g⁺(s))) on the state grid: figure 7's policy map."""
-        return self.policy.act(translate(self.grid_new)).numpy()
+        return self.grid_actor_actions(self.translated_actor(translate))
 
-    def evaluate(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> dict[str, float]:
-        """Return, agreement and ground-truth translation error of one translator."""
+    def evaluate_actor(self, act_new: Actor) -> dict[str, float]:
+        """Return and agreement of any actor on the perturbed observations (no translator metrics)."""
+        return self._evaluate_actor(act_new)[0]
+
+    def _evaluate_actor(self, act_new: Actor) -> tuple[dict[str, float], Episodes]:
         with torch.no_grad():
-            act = lambda o: self.policy.act(translate(torch.as_tensor(o))).numpy()  # noqa: E731
+            act = lambda o: act_new(torch.as_tensor(o)).numpy()  # noqa: E731
             eps = run_episodes(
                 self.env_id, self.perturbation, act, self.seeds, self.spec, self.max_episode_steps
             )
-            visited_err = self._errors(translate(torch.as_tensor(eps.observations)), eps.old_observations)
-            grid_err = self._errors(translate(self.grid_new), self.grid_old)
-            agreement = float((self.grid_translated_actions(translate) == self.grid_actions).mean())
+        agreement = float((self.grid_actor_actions(act_new) == self.grid_actions).mean())
         metrics = {
             "eval/return": float(eps.returns.mean()),
             "eval/return_std": float(eps.returns.std()),
             "eval/episode_length": float(eps.lengths.mean()),
             "eval/agreement": agreement,
-            "translator/gt_error": visited_err.pow(2).mean().sqrt().item(),
-            "translator/gt_error_grid": grid_err.pow(2).mean().sqrt().item(),
         }
+        return metrics, eps
+
+    def evaluate(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> dict[str, float]:
+        """Return, agreement and ground-truth translation error of one translator."""
+        if self.normalise is None:
+            raise ValueError("Evaluator.evaluate needs `normalise` for the ground-truth errors")
+        metrics, eps = self._evaluate_actor(self.translated_actor(translate))
+        with torch.no_grad():
+            visited_err = self._errors(translate(torch.as_tensor(eps.observations)), eps.old_observations)
+            grid_err = self._errors(translate(self.grid_new), self.grid_old)
+        metrics["translator/gt_error"] = visited_err.pow(2).mean().sqrt().item()
+        metrics["translator/gt_error_grid"] = grid_err.pow(2).mean().sqrt().item()
         for i, name in enumerate(self._dim_names(visited_err.shape[1])):
             metrics[f"translator/gt_error_{name}"] = visited_err[:, i].pow(2).mean().sqrt().item()
         return metrics
