@@ -8,6 +8,7 @@ defaults:
   - forward_model: learned
   - adaptation: robust
   - logger: wandb
+  - method: gsrl
   - _self_
 
 seed: 0            # seeds the adaptation run (translator init, exploration, env resets, sampling)

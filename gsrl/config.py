@@ -27,7 +27,7 @@ class EvalConfig:
 
 @dataclass
 class GSRLConfig:
-    """Top-level keys; groups (env, perturbation, policy, forward_model, adaptation, logger) are free-form."""
+    """Top-level keys; the config groups (env, perturbation, policy, …, logger, method) are free-form."""
 
     seed: int = 0
     lookahead: int = 10
@@ -43,6 +43,7 @@ class GSRLConfig:
     forward_model: Any = None
     adaptation: Any = None
     logger: Any = None
+    method: Any = None
 
 
 def register_configs() -> None:

@@ -1,10 +1,16 @@
-"""Build the whole GSRL experiment from a config and run it: ``run(cfg) -> summary dict``."""
+"""Build the whole experiment from a config and run it: ``run(cfg) -> summary dict``.
+
+``method=gsrl`` (the default) adapts the source policy through a translator; ``method=retrain``
+trains a new DQN on the perturbed env instead. Both share the evaluation schedule, the metrics, the
+outputs and the logging below, so their runs compare on one chart.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import random
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +27,10 @@ from gsrl.cache import writable_dir
 from gsrl.config import ConfigError, validate
 from gsrl.dynamics import collect_transitions, forward_model_errors
 from gsrl.envs import env_spec, make_env
-from gsrl.evaluation import Evaluator
+from gsrl.evaluation import Actor, Evaluator
 from gsrl.loggers import MetricsCSV, NullLogger, write_json_atomic
 from gsrl.plots import save_policy_maps
+from gsrl.retrain import Retrain
 from gsrl.translator import Translator
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
@@ -78,10 +85,117 @@ def checkpoint_steps(steps: int, eval_every: int, maps: int) -> set[int]:
     return {int(evals[np.abs(evals - w).argmin()]) for w in wanted}
 
 
+METHODS = ("gsrl", "retrain")
+
+
+def method_name(cfg: DictConfig) -> str:
+    """``method.name``, checked: ``gsrl`` (the default) or ``retrain`` (the paper's baseline)."""
+    name = cfg.method.name if cfg.get("method") is not None else "gsrl"
+    if name not in METHODS:
+        raise ConfigError(f"method.name={name!r} is invalid: allowed: {METHODS}")
+    if name == "retrain" and cfg.method.get("hyperparams") is None:
+        raise ConfigError("method.hyperparams=None is invalid: method=retrain needs DQN hyperparameters")
+    return name
+
+
+class GSRLRun:
+    """GSRL as the pipeline drives it: the adaptation loop, its acting translator, its diagnostics."""
+
+    label = "adaptation"  # progress bar
+    artifact = ("translator.pt", "translator")  # the saved model's file name and its W&B artifact name
+
+    def __init__(self, cfg: DictConfig, policy: Any, perturbation: Any):
+        self.cfg, self.policy = cfg, policy
+        self.forward_model = build(cfg.forward_model)(
+            policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
+        )
+        settings: AdaptationSettings = build(cfg.adaptation)
+        train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+        old_space = make_env(cfg.env.id).observation_space
+        if not (np.isfinite(old_space.low).all() and np.isfinite(old_space.high).all()):
+            raise ConfigError(f"env.id={cfg.env.id!r} has unbounded old observations; not supported")
+        self.translator = Translator(
+            new_dim=train_env.observation_space.shape[0],
+            old_low=torch.as_tensor(old_space.low, dtype=torch.float32),
+            old_high=torch.as_tensor(old_space.high, dtype=torch.float32),
+            hidden=settings.hidden,
+            members=settings.population,
+            normalise_input=settings.normalise_input,
+        )
+        self.normalise = self.translator.to_normalised
+        self.agent = GSRL(
+            train_env,
+            policy,
+            self.forward_model,
+            self.translator,
+            settings,
+            cfg.lookahead,
+            cfg.beta,
+            cfg.seed,
+        )
+
+    @property
+    def env_steps(self) -> int:
+        return self.agent.env_steps
+
+    @property
+    def episodes(self) -> int:
+        return self.agent.episodes
+
+    def diagnostics(self) -> dict[str, Any]:
+        """The forward model's 1- and λ-step errors on fresh transitions of the source policy."""
+        cfg = self.cfg
+        validation = collect_transitions(
+            cfg.env.id,
+            self.policy,
+            FORWARD_MODEL_VALIDATION_STEPS,
+            0.3,
+            cfg.seed + 1,
+            cfg.env.full_state_init,
+        )
+        half_range = self.translator.half_range.numpy()
+        return forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range)
+
+    def evaluate(self, evaluator: Evaluator) -> tuple[dict[str, Any], Actor]:
+        """The acting translator's metrics (with ground-truth errors and losses) and π∘μ as an actor."""
+        member = self.agent.selected
+        translate = lambda o: self.translator.translate(o, member)  # noqa: E731
+        metrics = {
+            **evaluator.evaluate(translate),
+            **self.agent.last_losses,
+            "population/selected": member,
+        }
+        return metrics, evaluator.translated_actor(translate)
+
+    def train(self, steps: int, after_step: Callable[[], None]) -> None:
+        while self.agent.env_steps < steps:
+            self.agent.step()
+            after_step()
+
+    def save(self, path: Path) -> None:
+        torch.save(self.translator.state_dict(), path)
+
+
+def build_retrain(cfg: DictConfig, perturbation: Any) -> Retrain:
+    """A fresh DQN on the perturbed env, with the same full-state initialisation as GSRL's training env."""
+    env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+    return Retrain(env, OmegaConf.to_container(cfg.method.hyperparams, resolve=True), cfg.seed)
+
+
+def build_logger(cfg: DictConfig, method: str) -> Any:
+    """The configured logger; W&B's ``job_type`` is the method's name unless set to another value."""
+    if not cfg.logger:
+        return NullLogger()
+    if "job_type" in cfg.logger and cfg.logger.job_type in (None, "gsrl"):
+        return build(cfg.logger, job_type=method)
+    return build(cfg.logger)
+
+
 def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
-    """Run one GSRL adaptation as configured and return its summary (also in summary.json)."""
+    """Run one GSRL adaptation (or, ``method=retrain``, one retraining) and return its summary."""
     started = time.perf_counter()
     validate(cfg)
+    method = method_name(cfg)
     hydra_dir, name, group = hydra_context()
     out = writable_dir(output_dir or hydra_dir or ".", "output_dir")
     torch.set_num_threads(cfg.threads)
@@ -92,45 +206,21 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     spec = env_spec(cfg.env.id)
     perturbation = build(cfg.perturbation)
     policy = build_policy(cfg)
-    forward_model = build(cfg.forward_model)(
-        policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
-    )
-    settings: AdaptationSettings = build(cfg.adaptation)
-    train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
-    old_space = make_env(cfg.env.id).observation_space
-    if not (np.isfinite(old_space.low).all() and np.isfinite(old_space.high).all()):
-        raise ConfigError(f"env.id={cfg.env.id!r} has unbounded old observations; not supported")
-    translator = Translator(
-        new_dim=train_env.observation_space.shape[0],
-        old_low=torch.as_tensor(old_space.low, dtype=torch.float32),
-        old_high=torch.as_tensor(old_space.high, dtype=torch.float32),
-        hidden=settings.hidden,
-        members=settings.population,
-        normalise_input=settings.normalise_input,
-    )
-    agent = GSRL(train_env, policy, forward_model, translator, settings, cfg.lookahead, cfg.beta, cfg.seed)
+    runner = GSRLRun(cfg, policy, perturbation) if method == "gsrl" else build_retrain(cfg, perturbation)
     evaluator = Evaluator(
         cfg.env.id,
         spec,
         perturbation,
         policy,
-        translator.to_normalised,
+        runner.normalise,
         cfg.eval.episodes,
         cfg.eval.seed,
         cfg.eval.grid,
         cfg.env.max_episode_steps,
     )
-    validation = collect_transitions(
-        cfg.env.id,
-        policy,
-        FORWARD_MODEL_VALIDATION_STEPS,
-        0.3,
-        cfg.seed + 1,
-        cfg.env.full_state_init,
-    )
-    fm_errors = forward_model_errors(forward_model, validation, cfg.lookahead, translator.half_range.numpy())
+    diagnostics = runner.diagnostics()
 
-    logger = build(cfg.logger) if cfg.logger else NullLogger()
+    logger = build_logger(cfg, method)
     logger.start(resolved, out, name, group)
     metrics_csv = MetricsCSV(out / "metrics.csv")
     map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps)
@@ -140,53 +230,52 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         "source_return_std": evaluator.source_return_std,
         "steps_to_recovery": None,
         "episodes_to_recovery": None,
-        **fm_errors,
+        **diagnostics,
     }
     status, last, returns = "finished", {}, []
     adapt_started = time.perf_counter()
 
     def evaluate() -> None:
         nonlocal last
-        member = agent.selected
-        translate = lambda o: translator.translate(o, member)  # noqa: E731
+        steps = runner.env_steps
+        metrics, actor = runner.evaluate(evaluator)
         row = {
-            "env_steps": agent.env_steps,
-            "episodes": agent.episodes,
-            **evaluator.evaluate(translate),
-            **agent.last_losses,
-            "population/selected": member,
+            "env_steps": steps,
+            "episodes": runner.episodes,
+            **metrics,
             "time/wall_s": time.perf_counter() - started,
         }
         row["eval/recovered"] = evaluator.recovered(
             row, cfg.eval.return_tolerance, cfg.eval.agreement_threshold
         )
         if row["eval/recovered"] and summary["steps_to_recovery"] is None:
-            summary["steps_to_recovery"] = agent.env_steps
-            summary["episodes_to_recovery"] = agent.episodes
+            summary["steps_to_recovery"] = steps
+            summary["episodes_to_recovery"] = runner.episodes
         returns.append(row["eval/return"])
         metrics_csv.log(row)
-        logger.log({k: v for k, v in row.items() if k != "env_steps"}, step=agent.env_steps)
-        if agent.env_steps in map_steps:
-            actions = evaluator.grid_translated_actions(translate)
-            maps.append((f"after {agent.env_steps} steps", actions))
+        logger.log({k: v for k, v in row.items() if k != "env_steps"}, step=steps)
+        if steps in map_steps:
+            maps.append((f"after {steps} steps", evaluator.grid_actor_actions(actor)))
             image = save_policy_maps(
-                out / f"policy_map_{agent.env_steps:07d}.png",
+                out / f"policy_map_{steps:07d}.png",
                 evaluator.grid_states,
                 [maps[0], maps[-1]],
                 spec.state_names,
             )
-            logger.log_image("eval/policy_map", image, step=agent.env_steps)
+            logger.log_image("eval/policy_map", image, step=steps)
         last = row
 
     try:
         evaluate()
-        with tqdm(total=cfg.steps, desc="adaptation", unit="step", mininterval=1.0) as bar:
-            while agent.env_steps < cfg.steps:
-                agent.step()
+        with tqdm(total=cfg.steps, desc=runner.label, unit="step", mininterval=1.0) as bar:
+
+            def after_step() -> None:
                 bar.update(1)
-                if agent.env_steps % cfg.eval_every == 0 or agent.env_steps == cfg.steps:
+                if runner.env_steps % cfg.eval_every == 0 or runner.env_steps == cfg.steps:
                     evaluate()
                     bar.set_postfix(ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}")
+
+            runner.train(cfg.steps, after_step)
     except Diverged as exc:
         status = "diverged"
         summary["error"] = str(exc)
@@ -204,14 +293,15 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
             recovered_at_end=bool(last.get("eval/recovered", False)),
             auc_return=float(np.mean(returns)) if returns else None,
             objective=float(np.mean(returns)) if returns else None,
-            env_steps=agent.env_steps,
-            episodes=agent.episodes,
+            env_steps=runner.env_steps,
+            episodes=runner.episodes,
             wall_s=time.perf_counter() - started,
-            env_steps_per_s=agent.env_steps / adapt_s if adapt_s > 0 else None,
+            env_steps_per_s=runner.env_steps / adapt_s if adapt_s > 0 else None,
             output_dir=str(out),
             config=resolved,
         )
-        torch.save(translator.state_dict(), out / "translator.pt")
+        model_file, artifact_name = runner.artifact
+        runner.save(out / model_file)
         if len(maps) > 1:
             np.savez(
                 out / "policy_maps.npz",
@@ -220,6 +310,6 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
             )
             save_policy_maps(out / "policy_maps.png", evaluator.grid_states, maps, spec.state_names)
         write_json_atomic(out / "summary.json", summary)
-        logger.log_artifact(out / "translator.pt", "translator", "model")
+        logger.log_artifact(out / model_file, artifact_name, "model")
         logger.finish(summary, failed=status != "finished")
     return summary

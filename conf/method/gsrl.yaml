@@ -1,0 +1,3 @@
+# GSRL (the default): keep the source policy π and learn a translator μ with μ(o⁺) ≈ o
+# (settings: the adaptation, forward_model, lookahead and beta keys).
+name: gsrl
