@@ -59,6 +59,12 @@ def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
     return summary
 
 
+def median_or_none(values: list[Any]) -> float | None:
+    """Median over the seeds that reached it (None when none did)."""
+    reached = [v for v in values if v is not None]
+    return float(np.median(reached)) if reached else None
+
+
 def aggregate(all_summaries: list[dict[str, Any]]) -> dict[str, Any]:
     """Success rate, median/IQR steps to recovery, throughput over a configuration's seeds."""
     summaries = [s for s in all_summaries if s["status"] != "failed"] or [
@@ -82,6 +88,7 @@ def aggregate(all_summaries: list[dict[str, Any]]) -> dict[str, Any]:
         "recovered_at_end": int(sum(bool(s["recovered_at_end"]) for s in summaries)),
         "ever_recovered": len(steps),
         "median_steps_to_recovery": None if q[1] is None else float(q[1]),
+        "median_steps_to_return": median_or_none([s.get("steps_to_return") for s in summaries]),
         "iqr_steps_to_recovery": None if q[0] is None else [float(q[0]), float(q[2])],
         "median_env_steps_per_s": float(np.median([s["env_steps_per_s"] for s in summaries])),
         "median_wall_s": float(np.median([s["wall_s"] for s in summaries])),
@@ -93,9 +100,9 @@ def aggregate(all_summaries: list[dict[str, Any]]) -> dict[str, Any]:
 def table(results: dict[str, dict[str, Any]]) -> str:
     """Markdown table of the aggregated figures, one row per configuration."""
     lines = [
-        "| configuration | recovered at end | median steps to recovery (IQR) | env steps/s "
-        "| final return (source) | wall s/job |",
-        "|---|---|---|---|---|---|",
+        "| configuration | recovered at end | median steps to recovery (IQR) | median steps to return "
+        "| env steps/s | final return (source) | wall s/job |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
         iqr = r["iqr_steps_to_recovery"]
@@ -107,6 +114,7 @@ def table(results: dict[str, dict[str, Any]]) -> str:
         )
         lines.append(
             f"| {name} | {r['recovered_at_end']}/{r['seeds']}{failed} | {med} | "
+            f"{'never' if r['median_steps_to_return'] is None else round(r['median_steps_to_return'])} | "
             f"{r['median_env_steps_per_s']:.0f} | {r['final_return_mean']:.1f} "
             f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |"
         )
@@ -117,6 +125,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policies", nargs="+", default=["heuristic", "dqn"])
     parser.add_argument("--forward-models", nargs="+", default=["oracle", "learned"])
+    parser.add_argument("--methods", nargs="+", default=["gsrl"], help="gsrl and/or retrain")
+    parser.add_argument("--retrain-steps", type=int, default=120_000)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--eval-every", type=int, default=250)
@@ -144,8 +154,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         *args.override,
     ]
     configs = {
-        f"{p}+{f}": [f"policy={p}", f"forward_model={f}"] for p in args.policies for f in args.forward_models
+        f"{p}+{f}": [f"policy={p}", f"forward_model={f}"]
+        for p in args.policies
+        for f in args.forward_models
+        if "gsrl" in args.methods
     }
+    if "retrain" in args.methods:  # the paper's baseline: no forward model, its own budget
+        configs |= {
+            f"{p}+retrain": [f"policy={p}", "method=retrain", f"steps={args.retrain_steps}"]
+            for p in args.policies
+        }
     # Build each configuration's cached policy and forward model once, before the parallel jobs.
     for overrides in configs.values():
         compose_and_warm(base + overrides)

@@ -230,6 +230,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         "source_return_std": evaluator.source_return_std,
         "steps_to_recovery": None,
         "episodes_to_recovery": None,
+        "steps_to_return": None,  # return criterion alone: comparable with retrain's new policy
         **diagnostics,
     }
     status, last, returns = "finished", {}, []
@@ -248,6 +249,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         row["eval/recovered"] = evaluator.recovered(
             row, cfg.eval.return_tolerance, cfg.eval.agreement_threshold
         )
+        if summary["steps_to_return"] is None and evaluator.recovered(row, cfg.eval.return_tolerance, 0.0):
+            summary["steps_to_return"] = steps
         if row["eval/recovered"] and summary["steps_to_recovery"] is None:
             summary["steps_to_recovery"] = steps
             summary["episodes_to_recovery"] = runner.episodes
