@@ -45,7 +45,6 @@ def compose(overrides: list[str]):
 
 def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
     """One benchmark job in a worker process (one torch thread); a crash is reported, not raised."""
-    os.environ["TQDM_DISABLE"] = "1"  # per-job progress bars would interleave in one terminal
     import torch
 
     from gsrl.pipeline import run
@@ -140,6 +139,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     parser.add_argument("--out", default="bench_results")
     args = parser.parse_args(argv)
+    # Per-job progress bars would interleave in one terminal; tqdm reads this when it is imported.
+    os.environ["TQDM_DISABLE"] = "1"
 
     out = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     out.mkdir(parents=True, exist_ok=True)

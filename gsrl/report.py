@@ -11,7 +11,7 @@ def print_summary(summary: dict[str, Any]) -> None:
     steps = summary.get("steps_to_recovery")
     print(
         f"[gsrl] {summary['status']}: source return {fmt(summary['source_return'], '.1f')}, "
-        f"final translated return {fmt(summary['final_return'], '.1f')}, "
+        f"final return {fmt(summary['final_return'], '.1f')}, "
         f"agreement {fmt(summary['final_agreement'], '.3f')}, "
         f"steps to recovery {'never' if steps is None else steps}, "
         f"recovered at end {summary['recovered_at_end']}, "
