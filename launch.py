@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import hydra
 from omegaconf import DictConfig
+from omegaconf.errors import OmegaConfBaseException
 
 from gsrl.config import ConfigError, register_configs
 from gsrl.pipeline import run
@@ -14,13 +16,28 @@ from gsrl.report import print_summary
 register_configs()
 
 
+def config_error_line(exc: Exception) -> str:
+    """One line naming the key for a ConfigError or an OmegaConf error (missing or mistyped value)."""
+    if isinstance(exc, ConfigError):
+        return str(exc)
+    full_key = getattr(exc, "full_key", None)
+    msg = str(getattr(exc, "msg", None) or exc).strip().splitlines()[0]
+    if full_key and full_key not in msg:
+        msg = f"{full_key}: {msg}"
+    if type(exc).__name__ == "MissingMandatoryValue" and full_key:
+        msg = f"{msg} (set it on the command line: {full_key}=...)"
+    return msg
+
+
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> float:
     """Run one job and return the scalar a sweeper maximises (mean eval return over the run)."""
     try:
         summary = run(cfg)
-    except ConfigError as exc:
-        print(f"gsrl: error: {exc}", file=sys.stderr)
+    except (ConfigError, OmegaConfBaseException) as exc:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"gsrl: error: {config_error_line(exc)}", file=sys.stderr)
         sys.exit(2)
     print_summary(summary)
     return summary["objective"]

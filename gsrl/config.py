@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 
@@ -44,6 +47,32 @@ class GSRLConfig:
     adaptation: Any = None
     logger: Any = None
     method: Any = None
+    # Hydra creates the run/sweep dir before any job starts: check it first, in one line.
+    hydra: Any = field(
+        default_factory=lambda: {"callbacks": {"gsrl_output_dir": {"_target_": "gsrl.config.OutputDirCheck"}}}
+    )
+
+
+class OutputDirCheck(Callback):
+    """Hydra callback: an unwritable ``hydra.run.dir`` / ``hydra.sweep.dir`` is one line, exit 2."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        self._check(config.hydra.run.dir, "hydra.run.dir")
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        self._check(config.hydra.sweep.dir, "hydra.sweep.dir")
+
+    @staticmethod
+    def _check(path: str, key: str) -> None:
+        from gsrl.cache import writable_dir
+
+        try:
+            writable_dir(path, key)
+        except ConfigError as exc:
+            if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                raise
+            print(f"gsrl: error: {exc}", file=sys.stderr)
+            sys.exit(2)
 
 
 def register_configs() -> None:

@@ -147,8 +147,10 @@ class PerturbationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArg
     def observation(self, observation: np.ndarray) -> np.ndarray:
         out = np.asarray(self.perturbation(observation), dtype=np.float32)
         if out.shape != self._shape:
+            path = getattr(self.perturbation, "path", None)
+            name = "perturbation" if path is None else f"perturbation.fn={path!r}"
             raise ConfigError(
-                f"perturbation returned shape {out.shape}, but its first call returned "
+                f"{name} returned shape {out.shape}, but its first call returned "
                 f"{self._shape}; the shape must not change between calls"
             )
         return out

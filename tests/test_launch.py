@@ -75,24 +75,73 @@ def test_multirun_sweep_writes_one_job_dir_per_value(launch, tmp_path):
     assert lookaheads == [1, 3]
 
 
-@pytest.mark.parametrize("override, key", [("steps=0", "steps"), ("beta=-1", "beta")])
-def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, override, key):
-    """A bad value stops launch.py before any work with one stderr line naming the key."""
+BAD_VALUES = [
+    (["steps=0"], "steps", "> 0"),
+    (["steps=-5"], "steps", "> 0"),
+    (["beta=-1"], "beta", ">= 0"),
+    (["lookahead=0"], "lookahead", ">= 1"),
+    (["eval_every=0"], "eval_every", "> 0"),
+    (["perturbation=custom"], "perturbation.fn", "Missing mandatory value"),
+    (["perturbation=custom", "perturbation.fn=no_such_module_xyz.fn"], "perturbation.fn", "not importable"),
+    (["perturbation=custom", "perturbation.fn=custom_perturbations.raises"], "perturbation.fn", "raised"),
+    (
+        ["perturbation=custom", "perturbation.fn=custom_perturbations.changing_shape", "env.full_state_init=true"],
+        "perturbation.fn",
+        "must not change",
+    ),
+    (["policy=sb3", "policy.path={tmp}/missing.zip"], "policy.path", "does not exist"),
+    (["cache_dir={tmp}/afile/cache"], "cache_dir", "not writable"),
+    (["hydra.run.dir={tmp}/afile/out"], "hydra.run.dir", "not writable"),
+]
+
+
+@pytest.mark.parametrize(
+    "overrides, key, allowed", BAD_VALUES, ids=[" ".join(o) for o, _, _ in BAD_VALUES]
+)
+def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, overrides, key, allowed):
+    """A bad value stops launch.py with one stderr line naming the key, the value and what is allowed."""
+    (tmp_path / "afile").write_text("a regular file: nothing can be created under it, even by root")
     out = tmp_path / "bad"
+    overrides = [o.format(tmp=tmp_path) for o in overrides]
     proc = launch(
         *FAST,
         "logger=none",
-        override,
+        "steps=400",
+        "eval_every=200",
         f"cache_dir={tmp_path / 'cache'}",
         f"hydra.run.dir={out}",
+        *overrides,
         timeout=120,
     )
-    assert proc.returncode != 0
+    assert proc.returncode == 2, proc.stderr[-3000:]
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("gsrl: error: ") and f"{key}=" in lines[0]
+    assert lines[0].startswith("gsrl: error: ") and f"{key}=" in lines[0] and allowed in lines[0]
     assert "Traceback" not in proc.stdout + proc.stderr
     assert not (out / "summary.json").exists()
+
+
+@pytest.mark.parametrize("override", ["lookahead=2.5", "lookahead=abc", "beta=x", "steps=1e3"])
+def test_mistyped_value_is_reported_by_hydra_naming_the_key(launch, tmp_path, override):
+    """The schema's types reject a non-integer before main runs; Hydra's short report names the key."""
+    proc = launch(*FAST, "logger=none", override, f"hydra.run.dir={tmp_path / 'bad'}", timeout=120)
+    key, value = override.split("=")
+    assert proc.returncode != 0
+    assert f"full_key: {key}" in proc.stderr and value in proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert len(proc.stderr.strip().splitlines()) <= 8, proc.stderr
+
+
+def test_unknown_group_option_lists_the_allowed_ones(launch, tmp_path):
+    """perturbation=nope: Hydra names the missing option and lists the available ones."""
+    proc = launch("perturbation=nope", f"hydra.run.dir={tmp_path / 'bad'}", timeout=120)
+    assert proc.returncode != 0
+    assert "Could not find 'perturbation/nope'" in proc.stderr
+    for option in ("custom", "identity", "swap_scale"):
+        assert f"\t{option}\n" in proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+
+
 
 
 def test_custom_perturbation_from_pythonpath(launch, tmp_path):
