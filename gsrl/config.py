@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from dataclasses import dataclass, field
@@ -88,7 +89,7 @@ def _require(ok: bool, key: str, value: Any, allowed: str) -> None:
 def validate(cfg: DictConfig) -> None:
     """Reject values the schema's types cannot catch, before any work starts."""
     _require(cfg.lookahead >= 1, "lookahead", cfg.lookahead, "must be an integer >= 1")
-    _require(cfg.beta >= 0, "beta", cfg.beta, "must be a number >= 0")
+    _require(math.isfinite(cfg.beta) and cfg.beta >= 0, "beta", cfg.beta, "must be a finite number >= 0")
     _require(cfg.steps > 0, "steps", cfg.steps, "must be an integer > 0")
     _require(cfg.eval_every > 0, "eval_every", cfg.eval_every, "must be an integer > 0")
     _require(cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")

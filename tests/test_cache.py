@@ -103,3 +103,23 @@ def test_parallel_jobs_build_once(tmp_path):
     assert all(p.exitcode == 0 for p in procs)
     assert log.read_text().count("built") == 1
     assert list((tmp_path / "c" / "policy").glob("*/model.zip"))[0].read_text() == "shared"
+
+
+@pytest.mark.parametrize("key", ["output_dir", "cache_dir"])
+def test_unwritable_dirs_stop_a_run_before_any_work(compose_cfg, tmp_path, key):
+    """run(): an output or cache dir under a regular file fails (even as root) in one line naming it."""
+    from gsrl.pipeline import run
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    bad = blocker / "sub"
+    overrides = ["policy=heuristic", "forward_model=oracle", "logger=none"]
+    if key == "cache_dir":
+        overrides.append(f"cache_dir={bad}")
+    cfg = compose_cfg(*overrides)
+    out = bad if key == "output_dir" else tmp_path / "out"
+    with pytest.raises(ConfigError) as info:
+        run(cfg, output_dir=out)
+    message = str(info.value)
+    assert message.startswith(f"{key}='{bad}'") and "not writable" in message and "\n" not in message
+    assert not (tmp_path / "out" / "summary.json").exists()

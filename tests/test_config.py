@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from hydra.utils import instantiate
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
 from gsrl.adaptation import AdaptationSettings
@@ -179,3 +182,67 @@ def test_schema_rejects_wrong_types(compose_cfg):
     """The structured schema catches a non-integer lookahead at composition time."""
     with pytest.raises(Exception, match="lookahead"):
         compose_cfg("lookahead=ten")
+
+
+# --- property tests: random bad values are rejected naming the key, random good ones accepted ---
+
+BAD = {
+    "lookahead": st.integers(max_value=0),
+    "beta": st.one_of(
+        st.floats(max_value=-1e-12, allow_infinity=True, allow_nan=False),
+        st.sampled_from([math.nan, math.inf]),
+    ),
+    "steps": st.integers(max_value=0),
+    "eval_every": st.integers(max_value=0),
+}
+GOOD = {
+    "lookahead": st.integers(min_value=1, max_value=10**6),
+    "beta": st.floats(min_value=0.0, max_value=1e6, allow_nan=False, allow_infinity=False),
+    "steps": st.integers(min_value=1, max_value=10**9),
+    "eval_every": st.integers(min_value=1, max_value=10**9),
+}
+
+
+@pytest.mark.parametrize("key", sorted(BAD))
+def test_validate_rejects_random_bad_values_naming_the_key(compose_cfg, key):
+    """Any out-of-range lookahead / beta / steps / eval_every is a one-line ConfigError naming it."""
+    cfg = compose_cfg("policy=heuristic", "forward_model=oracle")
+
+    @settings(max_examples=50, deadline=None)
+    @given(value=BAD[key])
+    def check(value):
+        cfg[key] = value
+        with pytest.raises(ConfigError) as info:
+            validate(cfg)
+        message = str(info.value)
+        assert message.startswith(f"{key}=") and "\n" not in message and "must be" in message
+
+    check()
+
+
+@pytest.mark.parametrize("key", sorted(GOOD))
+def test_validate_accepts_random_good_values(compose_cfg, key):
+    """Any in-range value of these keys passes validate()."""
+    cfg = compose_cfg("policy=heuristic", "forward_model=oracle")
+
+    @settings(max_examples=50, deadline=None)
+    @given(value=GOOD[key])
+    def check(value):
+        cfg[key] = value
+        validate(cfg)
+
+    check()
+
+
+@pytest.mark.parametrize("override", ["lookahead=2.5", "lookahead=abc", "steps=ten", "eval_every=0.5"])
+def test_schema_rejects_non_integers_naming_the_key(compose_cfg, override):
+    """Non-integer integer keys never reach validate(): the schema names the key at composition."""
+    from hydra.errors import ConfigCompositionException
+    from omegaconf.errors import ValidationError
+
+    key, value = override.split("=")
+    with pytest.raises(ConfigCompositionException) as info:
+        compose_cfg(override)
+    cause = info.value.__cause__
+    assert isinstance(cause, ValidationError) and cause.full_key == key
+    assert f"'{value}'" in str(cause) and "Integer" in str(cause)

@@ -85,7 +85,11 @@ BAD_VALUES = [
     (["perturbation=custom", "perturbation.fn=no_such_module_xyz.fn"], "perturbation.fn", "not importable"),
     (["perturbation=custom", "perturbation.fn=custom_perturbations.raises"], "perturbation.fn", "raised"),
     (
-        ["perturbation=custom", "perturbation.fn=custom_perturbations.changing_shape", "env.full_state_init=true"],
+        [
+            "perturbation=custom",
+            "perturbation.fn=custom_perturbations.changing_shape",
+            "env.full_state_init=true",
+        ],
         "perturbation.fn",
         "must not change",
     ),
@@ -95,9 +99,7 @@ BAD_VALUES = [
 ]
 
 
-@pytest.mark.parametrize(
-    "overrides, key, allowed", BAD_VALUES, ids=[" ".join(o) for o, _, _ in BAD_VALUES]
-)
+@pytest.mark.parametrize("overrides, key, allowed", BAD_VALUES, ids=[" ".join(o) for o, _, _ in BAD_VALUES])
 def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, overrides, key, allowed):
     """A bad value stops launch.py with one stderr line naming the key, the value and what is allowed."""
     (tmp_path / "afile").write_text("a regular file: nothing can be created under it, even by root")
@@ -140,8 +142,6 @@ def test_unknown_group_option_lists_the_allowed_ones(launch, tmp_path):
     for option in ("custom", "identity", "swap_scale"):
         assert f"\t{option}\n" in proc.stderr
     assert "Traceback" not in proc.stdout + proc.stderr
-
-
 
 
 def test_custom_perturbation_from_pythonpath(launch, tmp_path):

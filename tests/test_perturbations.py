@@ -6,6 +6,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from gsrl.config import ConfigError
 from gsrl.envs import make_env
@@ -170,3 +173,144 @@ def test_wrapper_rejects_non_box_spaces():
     """Perturbations are defined on vector observations only."""
     with pytest.raises(ConfigError, match="Box"):
         PerturbationWrapper(gym.make("FrozenLake-v1"), Identity())
+
+
+# --- a user function returning the wrong thing (referenced as test_perturbations.<name>) ---
+
+
+def returns_text(obs):
+    return "position"
+
+
+def returns_none(obs):
+    return None
+
+
+def returns_nan(obs):
+    return np.array([np.nan, obs[0]])
+
+
+def returns_inf(obs):
+    return [np.inf, 1.0]
+
+
+def returns_matrix(obs):
+    return np.zeros((2, 2))
+
+
+@pytest.mark.parametrize(
+    "name, match",
+    [
+        ("returns_text", "returned str; expected np.ndarray"),
+        ("returns_none", "returned NoneType; expected np.ndarray"),
+        ("returns_nan", "non-finite"),
+        ("returns_inf", "non-finite"),
+        ("returns_matrix", r"shape \(2, 2\); expected a 1-D array"),
+    ],
+)
+def test_custom_rejects_a_function_returning_the_wrong_thing(name, match):
+    """Wrong type, non-finite values or a non-1-D array: one ConfigError line naming perturbation.fn."""
+    with pytest.raises(ConfigError, match=match) as info:
+        make_env(ENV, Custom(f"test_perturbations.{name}"))
+    message = str(info.value)
+    assert message.startswith(f"perturbation.fn='test_perturbations.{name}'") and "\n" not in message
+
+
+def test_shape_change_error_names_the_function():
+    """The mid-run shape error names perturbation.fn, so launch.py's one line points at the key."""
+    env = make_env(ENV, Custom("custom_perturbations.changing_shape"))
+    with pytest.raises(ConfigError) as info:
+        env.observation(np.array([-0.5, -0.01], np.float32))
+    assert str(info.value).startswith("perturbation.fn='custom_perturbations.changing_shape'")
+
+
+# --- property tests ---
+
+LOW, HIGH = np.array([-1.2, -0.07]), np.array([0.6, 0.07])  # MountainCar's observation box
+PROPERTY = settings(max_examples=50, deadline=None)
+
+
+@st.composite
+def well_conditioned_linear(draw):
+    """A Linear perturbation R^2 -> R^rows whose matrix has condition number < 100."""
+    rows = draw(st.integers(1, 4))
+    entries = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
+    matrix = draw(hnp.arrays(np.float64, (rows, 2), elements=entries))
+    singular = np.linalg.svd(matrix, compute_uv=False)
+    assume(singular[-1] > 1e-2 and singular[0] / singular[-1] < 100)
+    offset = draw(hnp.arrays(np.float64, (rows,), elements=entries))
+    return Linear(matrix.tolist(), offset.tolist())
+
+
+unit_points = hnp.arrays(np.float64, (2,), elements=st.floats(0, 1))
+
+
+def _inside(space: gym.spaces.Box, obs: np.ndarray, tol: float = 1e-5) -> bool:
+    """Inside the Box up to float32 rounding (relative to the bound's magnitude)."""
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    return bool(
+        np.all(obs >= low - tol * (1 + np.abs(low))) and np.all(obs <= high + tol * (1 + np.abs(high)))
+    )
+
+
+@PROPERTY
+@given(perturbation=well_conditioned_linear(), unit=unit_points)
+def test_linear_wrapper_output_is_float32_of_the_right_shape_inside_its_space(perturbation, unit):
+    """For any well-conditioned M, c and any old observation in the box, o⁺ lies in the new space."""
+    env = make_env(ENV, perturbation)
+    space = env.observation_space
+    rows = perturbation.matrix.shape[0]
+    assert space.dtype == np.float32 and space.shape == (rows,)
+    obs = (LOW + unit * (HIGH - LOW)).astype(np.float32)
+    out = env.observation(obs)
+    assert out.dtype == np.float32 and out.shape == (rows,)
+    assert _inside(space, out), (out, space)
+    expected = perturbation.matrix @ obs.astype(np.float64) + perturbation.offset
+    np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5)
+
+
+@PROPERTY
+@given(
+    perturbation=well_conditioned_linear(), units=hnp.arrays(np.float64, (3, 4, 2), elements=st.floats(0, 1))
+)
+def test_linear_on_a_batch_equals_row_by_row(perturbation, units):
+    """Batched calls (evaluation grids) keep the leading dims and agree with single calls."""
+    batch = LOW + units * (HIGH - LOW)
+    out = perturbation(batch)
+    assert out.dtype == np.float32 and out.shape == (3, 4, perturbation.matrix.shape[0])
+    np.testing.assert_array_equal(out[1, 2], perturbation(batch[1, 2]))
+
+
+@PROPERTY
+@given(
+    perturbation=well_conditioned_linear(),
+    seed=st.integers(0, 2**31 - 1),
+    full_state_init=st.booleans(),
+)
+def test_seeded_perturbed_env_is_reproducible(perturbation, seed, full_state_init):
+    """Two perturbed envs reset with the same seed and fed the same seeded actions emit identical o⁺."""
+
+    def rollout() -> np.ndarray:
+        env = make_env(ENV, perturbation, full_state_init=full_state_init)
+        env.action_space.seed(seed)
+        obs, _ = env.reset(seed=seed)
+        trace = [obs]
+        for _ in range(20):
+            obs, *_ = env.step(env.action_space.sample())
+            trace.append(obs)
+        env.close()
+        return np.stack(trace)
+
+    first, second = rollout(), rollout()
+    np.testing.assert_array_equal(first, second)
+    assert first.dtype == np.float32
+
+
+@PROPERTY
+@given(seed=st.integers(0, 2**31 - 1))
+def test_full_state_init_draws_states_inside_the_box_reproducibly(seed):
+    """The full-state reset is seeded by reset(seed=) and stays inside MountainCar's state box."""
+    first = make_env(ENV, Identity(), full_state_init=True).reset(seed=seed)[0]
+    second = make_env(ENV, Identity(), full_state_init=True).reset(seed=seed)[0]
+    np.testing.assert_array_equal(first, second)
+    assert np.all(first >= LOW.astype(np.float32)) and np.all(first <= HIGH.astype(np.float32))

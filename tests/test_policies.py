@@ -1,0 +1,92 @@
+"""Source policies: a bad ``policy.path`` / ``policy.algo`` is one ConfigError line naming the key."""
+
+from __future__ import annotations
+
+import zipfile
+
+import gymnasium as gym
+import pytest
+import torch
+
+from gsrl.config import ConfigError
+from gsrl.policies import MountainCarHeuristic, SB3Policy, policy_actions, sb3_algorithm
+
+ENV = "MountainCar-v0"
+
+
+@pytest.fixture(scope="module")
+def zips(tmp_path_factory):
+    """Untrained SB3 models (fast to make): DQN and PPO for MountainCar, DQN for CartPole, and junk."""
+    from stable_baselines3 import DQN, PPO
+
+    root = tmp_path_factory.mktemp("zips")
+    DQN("MlpPolicy", gym.make(ENV), device="cpu").save(root / "dqn.zip")
+    PPO("MlpPolicy", gym.make(ENV), device="cpu", n_steps=64, batch_size=64).save(root / "ppo.zip")
+    DQN("MlpPolicy", gym.make("CartPole-v1"), device="cpu").save(root / "cartpole_dqn.zip")
+    (root / "text.zip").write_text("not a zip at all")
+    with zipfile.ZipFile(root / "other.zip", "w") as archive:
+        archive.writestr("readme.txt", "a zip, but not an SB3 model")
+    return root
+
+
+def _one_line(info) -> str:
+    message = str(info.value)
+    assert "\n" not in message, message
+    return message
+
+
+def test_a_saved_dqn_loads_and_acts_greedily(zips):
+    """The good case: a DQN for the env's spaces loads and maps a batch to int64 actions."""
+    policy = SB3Policy(zips / "dqn.zip", "DQN", env_id=ENV)
+    assert policy.n_actions == 3
+    actions = policy.act(torch.zeros(5, 2))
+    assert actions.shape == (5,) and actions.dtype == torch.int64
+    assert policy_actions(policy, torch.zeros(2, 2).numpy()).tolist() == actions[:2].tolist()
+
+
+def test_missing_path(zips):
+    with pytest.raises(ConfigError) as info:
+        SB3Policy(zips / "nope.zip", "DQN", env_id=ENV)
+    assert _one_line(info).startswith("policy.path=") and "does not exist" in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["text.zip", "other.zip"])
+def test_not_an_sb3_zip(zips, name):
+    """A file that is not a zip, or a zip without SB3 data, is rejected naming policy.path."""
+    with pytest.raises(ConfigError) as info:
+        SB3Policy(zips / name, "DQN", env_id=ENV)
+    message = _one_line(info)
+    assert message.startswith(f"policy.path='{zips / name}'")
+    assert "not an SB3 zip" in message or "cannot be loaded as policy.algo='DQN'" in message
+
+
+@pytest.mark.parametrize("name, algo", [("ppo.zip", "DQN"), ("dqn.zip", "PPO"), ("dqn.zip", "A2C")])
+def test_zip_of_another_algorithm(zips, name, algo):
+    """A PPO zip loaded as DQN (or the reverse) names both keys instead of an SB3 traceback."""
+    with pytest.raises(ConfigError) as info:
+        SB3Policy(zips / name, algo, env_id=ENV)
+    message = _one_line(info)
+    assert message.startswith("policy.path=") and f"policy.algo={algo!r}" in message
+
+
+def test_unknown_algorithm_lists_the_allowed_ones(zips):
+    with pytest.raises(ConfigError) as info:
+        SB3Policy(zips / "dqn.zip", "DQNN", env_id=ENV)
+    message = _one_line(info)
+    assert message.startswith("policy.algo='DQNN'") and "'DQN'" in message and "'PPO'" in message
+    with pytest.raises(ConfigError, match="allowed"):
+        sb3_algorithm("nope")
+
+
+def test_spaces_of_another_env(zips):
+    """A DQN trained on CartPole-v1 does not fit MountainCar's spaces: both are named."""
+    with pytest.raises(ConfigError) as info:
+        SB3Policy(zips / "cartpole_dqn.zip", "DQN", env_id=ENV)
+    message = _one_line(info)
+    assert message.startswith("policy.path=") and "env.id='MountainCar-v0'" in message
+    assert "Discrete(2)" in message and "Discrete(3)" in message
+
+
+def test_heuristic_pushes_with_the_velocity():
+    obs = torch.tensor([[-0.5, 0.01], [-0.5, -0.01], [0.2, 0.0]])
+    assert MountainCarHeuristic().act(obs).tolist() == [2, 0, 2]
