@@ -86,13 +86,28 @@ def _require(ok: bool, key: str, value: Any, allowed: str) -> None:
         raise ConfigError(f"{key}={value!r} is invalid: {allowed}")
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def validate(cfg: DictConfig) -> None:
     """Reject values the schema's types cannot catch, before any work starts."""
-    _require(cfg.lookahead >= 1, "lookahead", cfg.lookahead, "must be an integer >= 1")
-    _require(math.isfinite(cfg.beta) and cfg.beta >= 0, "beta", cfg.beta, "must be a finite number >= 0")
-    _require(cfg.steps > 0, "steps", cfg.steps, "must be an integer > 0")
-    _require(cfg.eval_every > 0, "eval_every", cfg.eval_every, "must be an integer > 0")
-    _require(cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")
+    # The schema's types already reject non-integers from the command line; these checks also hold
+    # for untyped configs built through the Python API.
+    _require(
+        _is_int(cfg.lookahead) and cfg.lookahead >= 1, "lookahead", cfg.lookahead, "must be an integer >= 1"
+    )
+    beta_ok = _is_number(cfg.beta) and math.isfinite(cfg.beta) and cfg.beta >= 0
+    _require(beta_ok, "beta", cfg.beta, "must be a finite number >= 0")
+    _require(_is_int(cfg.steps) and cfg.steps > 0, "steps", cfg.steps, "must be an integer > 0")
+    _require(
+        _is_int(cfg.eval_every) and cfg.eval_every > 0, "eval_every", cfg.eval_every, "must be an integer > 0"
+    )
+    _require(_is_int(cfg.threads) and cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")
     _require(cfg.eval.episodes >= 1, "eval.episodes", cfg.eval.episodes, "must be >= 1")
     _require(cfg.eval.grid >= 2, "eval.grid", cfg.eval.grid, "must be >= 2")
     ad = cfg.adaptation

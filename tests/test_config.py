@@ -246,3 +246,24 @@ def test_schema_rejects_non_integers_naming_the_key(compose_cfg, override):
     cause = info.value.__cause__
     assert isinstance(cause, ValidationError) and cause.full_key == key
     assert f"'{value}'" in str(cause) and "Integer" in str(cause)
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("lookahead", 2.5),
+        ("lookahead", "abc"),
+        ("lookahead", True),
+        ("steps", 1e3),
+        ("eval_every", "5"),
+        ("beta", "x"),
+        ("beta", None),
+    ],
+)
+def test_validate_rejects_wrong_types_in_untyped_configs(compose_cfg, key, value):
+    """Without the schema (a plain DictConfig from the Python API), validate() still checks types."""
+    cfg = OmegaConf.create(OmegaConf.to_container(compose_cfg("policy=heuristic", "forward_model=oracle")))
+    cfg[key] = value
+    with pytest.raises(ConfigError) as info:
+        validate(cfg)
+    assert str(info.value).startswith(f"{key}={value!r} is invalid")

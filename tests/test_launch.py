@@ -161,3 +161,52 @@ def test_custom_perturbation_from_pythonpath(launch, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "finished"
     assert summary["config"]["perturbation"]["fn"] == "custom_perturbations.three_features"
+
+
+def test_unwritable_sweep_dir_is_one_line(launch, tmp_path):
+    """-m with hydra.sweep.dir under a regular file: one line before any job starts."""
+    (tmp_path / "afile").write_text("")
+    proc = launch(
+        "-m", *FAST, "lookahead=1,3", f"hydra.sweep.dir={tmp_path / 'afile' / 'sweep'}", timeout=120
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gsrl: error: hydra.sweep.dir="), proc.stderr
+    assert "not writable" in lines[0]
+
+
+def test_policy_for_another_env_is_one_line(launch, tmp_path):
+    """policy=sb3 with a DQN saved for CartPole-v1: the spaces mismatch is one line naming policy.path."""
+    import gymnasium as gym
+    from stable_baselines3 import DQN
+
+    path = tmp_path / "cartpole_dqn.zip"
+    DQN("MlpPolicy", gym.make("CartPole-v1"), device="cpu").save(path)
+    proc = launch(
+        *FAST, "logger=none", "policy=sb3", f"policy.path={path}", f"hydra.run.dir={tmp_path / 'o'}"
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"gsrl: error: policy.path='{path}'"), proc.stderr
+    assert "env.id='MountainCar-v0'" in lines[0]
+
+
+def test_full_error_keeps_the_traceback(tmp_path):
+    """HYDRA_FULL_ERROR=1: the bad value raises with Python's traceback, for debugging."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO, isolated_env
+
+    env = {**os.environ, **isolated_env(tmp_path / "env"), "HYDRA_FULL_ERROR": "1"}
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "launch.py"), *FAST, "logger=none", "steps=0"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode != 0
+    assert "Traceback" in proc.stderr and "ConfigError: steps=0 is invalid" in proc.stderr
