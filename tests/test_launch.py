@@ -210,3 +210,24 @@ def test_full_error_keeps_the_traceback(tmp_path):
     )
     assert proc.returncode != 0
     assert "Traceback" in proc.stderr and "ConfigError: steps=0 is invalid" in proc.stderr
+
+
+def test_bad_value_in_a_parallel_sweep_is_one_line(launch, tmp_path):
+    """A joblib sweep (2 jobs at a time) with one bad value: one line naming it, non-zero exit."""
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    proc = launch(
+        "-m",
+        *FAST,
+        "logger=none",
+        "steps=20",
+        "eval_every=10",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        "lookahead=0,1",
+        f"cache_dir={tmp_path / 'cache'}",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        timeout=180,
+    )
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    lines = proc.stderr.strip().splitlines()
+    assert lines == ["gsrl: error: lookahead=0 is invalid: must be an integer >= 1"], proc.stderr
