@@ -124,7 +124,7 @@ def collect_transitions(
     obs, _ = env.reset(seed=seed)
     rows: list[tuple[np.ndarray, int, np.ndarray, int]] = []
     episode = 0
-    for _ in range(steps):
+    for _ in tqdm(range(steps), desc="forward-model data", unit="step", mininterval=1.0, leave=False):
         if rng.random() < epsilon:
             action = int(rng.integers(policy.n_actions))
         else:
