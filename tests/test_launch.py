@@ -99,6 +99,15 @@ BAD_VALUES = [
 ]
 
 
+def one_line_error(proc) -> str:
+    """launch.py's contract for bad input: exit 2, one `gsrl: error:` line on stderr, no traceback."""
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gsrl: error: "), proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+    return lines[0]
+
+
 @pytest.mark.parametrize("overrides, key, allowed", BAD_VALUES, ids=[" ".join(o) for o, _, _ in BAD_VALUES])
 def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, overrides, key, allowed):
     """A bad value stops launch.py with one stderr line naming the key, the value and what is allowed."""
@@ -115,11 +124,8 @@ def test_bad_value_exits_nonzero_with_one_line_error(launch, tmp_path, overrides
         *overrides,
         timeout=120,
     )
-    assert proc.returncode == 2, proc.stderr[-3000:]
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("gsrl: error: ") and f"{key}=" in lines[0] and allowed in lines[0]
-    assert "Traceback" not in proc.stdout + proc.stderr
+    line = one_line_error(proc)
+    assert f"{key}=" in line and allowed in line
     assert not (out / "summary.json").exists()
 
 
@@ -169,10 +175,8 @@ def test_unwritable_sweep_dir_is_one_line(launch, tmp_path):
     proc = launch(
         "-m", *FAST, "lookahead=1,3", f"hydra.sweep.dir={tmp_path / 'afile' / 'sweep'}", timeout=120
     )
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("gsrl: error: hydra.sweep.dir="), proc.stderr
-    assert "not writable" in lines[0]
+    line = one_line_error(proc)
+    assert line.startswith("gsrl: error: hydra.sweep.dir=") and "not writable" in line
 
 
 def test_policy_for_another_env_is_one_line(launch, tmp_path):
@@ -185,10 +189,8 @@ def test_policy_for_another_env_is_one_line(launch, tmp_path):
     proc = launch(
         *FAST, "logger=none", "policy=sb3", f"policy.path={path}", f"hydra.run.dir={tmp_path / 'o'}"
     )
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"gsrl: error: policy.path='{path}'"), proc.stderr
-    assert "env.id='MountainCar-v0'" in lines[0]
+    line = one_line_error(proc)
+    assert line.startswith(f"gsrl: error: policy.path='{path}'") and "env.id='MountainCar-v0'" in line
 
 
 def test_full_error_keeps_the_traceback(tmp_path):
@@ -228,6 +230,4 @@ def test_bad_value_in_a_parallel_sweep_is_one_line(launch, tmp_path):
         f"hydra.sweep.dir={tmp_path / 'sweep'}",
         timeout=180,
     )
-    assert proc.returncode == 2, proc.stderr[-3000:]
-    lines = proc.stderr.strip().splitlines()
-    assert lines == ["gsrl: error: lookahead=0 is invalid: must be an integer >= 1"], proc.stderr
+    assert one_line_error(proc) == "gsrl: error: lookahead=0 is invalid: must be an integer >= 1"
