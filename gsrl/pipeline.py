@@ -182,13 +182,9 @@ def build_retrain(cfg: DictConfig, perturbation: Any) -> Retrain:
     return Retrain(env, OmegaConf.to_container(cfg.method.hyperparams, resolve=True), cfg.seed)
 
 
-def build_logger(cfg: DictConfig, method: str) -> Any:
-    """The configured logger; W&B's ``job_type`` is the method's name unless set to another value."""
-    if not cfg.logger:
-        return NullLogger()
-    if "job_type" in cfg.logger and cfg.logger.job_type in (None, "gsrl"):
-        return build(cfg.logger, job_type=method)
-    return build(cfg.logger)
+def build_logger(cfg: DictConfig) -> Any:
+    """The configured logger (W&B's ``job_type`` follows ``method.name`` in conf/logger/wandb.yaml)."""
+    return build(cfg.logger) if cfg.logger else NullLogger()
 
 
 def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
@@ -220,7 +216,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     )
     diagnostics = runner.diagnostics()
 
-    logger = build_logger(cfg, method)
+    logger = build_logger(cfg)
     logger.start(resolved, out, name, group)
     metrics_csv = MetricsCSV(out / "metrics.csv")
     map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps)

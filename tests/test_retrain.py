@@ -85,9 +85,9 @@ def test_bad_dqn_hyperparameter_is_a_config_error(compose_cfg, tmp_path):
 def test_wandb_job_type_is_the_method(compose_cfg, method):
     """W&B runs of the two methods are told apart by job_type; an explicit other value wins."""
     cfg = compose_cfg("logger=wandb", f"method={method}")
-    assert build_logger(cfg, method).settings["job_type"] == method
+    assert build_logger(cfg).settings["job_type"] == method
     custom = compose_cfg("logger=wandb", f"method={method}", "logger.job_type=sweep7")
-    assert build_logger(custom, method).settings["job_type"] == "sweep7"
+    assert build_logger(custom).settings["job_type"] == "sweep7"
 
 
 @pytest.mark.slow

@@ -4,5 +4,5 @@ project: gsrl
 mode: offline     # offline | online | disabled
 entity: null
 group: null       # null: the sweep directory's name in multirun, none otherwise
-job_type: gsrl
+job_type: ${method.name}   # gsrl | retrain: W&B tells the methods apart
 tags: []
