@@ -102,10 +102,6 @@ class Evaluator:
         with torch.no_grad():
             return act_new(self.grid_new).numpy()
 
-    def grid_translated_actions(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
-        """π(μ(g⁺(s))) on the state grid: figure 7's policy map."""
-        return self.grid_actor_actions(self.translated_actor(translate))
-
     def evaluate_actor(self, act_new: Actor) -> dict[str, float]:
         """Return and agreement of any actor on the perturbed observations (no translator metrics)."""
         return self._evaluate_actor(act_new)[0]

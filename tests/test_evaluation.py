@@ -70,7 +70,8 @@ def test_gt_error_per_dimension_is_in_normalised_old_units(evaluator):
 
 def test_grid_policy_map_matches_source_for_perfect_translator(evaluator):
     """The translated policy map π(μ(g⁺(s))) is the source map when μ is exact."""
-    np.testing.assert_array_equal(evaluator.grid_translated_actions(exact_inverse), evaluator.grid_actions)
+    translated = evaluator.grid_actor_actions(evaluator.translated_actor(exact_inverse))
+    np.testing.assert_array_equal(translated, evaluator.grid_actions)
     assert evaluator.grid_actions.shape == (15 * 15,)
 
 
