@@ -43,6 +43,7 @@ class AdaptationSettings:
     train_freq: int = 1  # env steps between flushes+updates (windows are batched per flush)
     gradient_steps: int = 1
     epsilon: float = 0.02
+    explore_hold: int = 1  # env steps a random exploratory action is held (1: plain ε-greedy)
     targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
     refresh_per_update: int = 0  # with stored targets: recompute this many sampled windows' targets
     target_network: str = "polyak"  # polyak | hard | off
@@ -153,6 +154,7 @@ class GSRL:
         self.running_loss = torch.full((members,), float("inf"))
         self.member_age = torch.zeros(members, dtype=torch.long)
         self.restarts = 0
+        self.explore_action, self.explore_left = 0, 0
         self.selected = 0
         self.env_steps = self.episodes = self.updates = 0
         self.last_losses: dict[str, float] = {}
@@ -165,9 +167,17 @@ class GSRL:
         self.traj_act: list[int] = []
 
     def act(self, obs: np.ndarray) -> int:
-        """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy."""
+        """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy; a random action may be held a while.
+
+        Held actions move the state off the closed loop's own flow, which is what tells a true μ from
+        one shifted in time along that flow (both are nearly consistent under greedy actions)."""
+        if self.explore_left > 0:
+            self.explore_left -= 1
+            return self.explore_action
         if self.rng.random() < self.s.epsilon:
-            return int(self.rng.integers(self.policy.n_actions))
+            self.explore_action = int(self.rng.integers(self.policy.n_actions))
+            self.explore_left = self.s.explore_hold - 1
+            return self.explore_action
         x = self.translator.translate(torch.from_numpy(obs[None]), self.selected)
         return int(self.policy.act(x)[0])
 

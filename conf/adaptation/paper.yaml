@@ -12,6 +12,7 @@ learning_starts: 16
 train_freq: 1
 gradient_steps: 1
 epsilon: 0.02
+explore_hold: 1
 targets: stored
 refresh_per_update: 0
 target_network: hard
