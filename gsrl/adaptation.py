@@ -42,6 +42,7 @@ class AdaptationSettings:
     learning_starts: int = 200
     train_freq: int = 1  # env steps between flushes+updates (windows are batched per flush)
     gradient_steps: int = 1
+    horizon_power: float = 0.0  # k of a sampled target pair has density ∝ k^p (0: uniform, the paper)
     epsilon: float = 0.02
     explore_hold: int = 1  # env steps a random exploratory action is held (1: plain ε-greedy)
     targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
@@ -96,10 +97,14 @@ class WindowBuffer:
         self.pos = int((self.pos + len(start)) % self.capacity)
         self.size = min(self.size + len(start), self.capacity)
 
-    def sample(self, rng: np.random.Generator, batch: int) -> tuple[np.ndarray, np.ndarray]:
-        """Uniform (window, k) pairs with k inside the window: the paper's replay of target pairs."""
+    def sample(
+        self, rng: np.random.Generator, batch: int, horizon_power: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(window, k) pairs with k inside the window: uniform k is the paper's replay of target pairs;
+        ``horizon_power`` p > 0 draws k with density ∝ k^p, favouring the far targets."""
         idx = rng.integers(0, self.size, batch)
-        k = (rng.random(batch) * self.length[idx]).astype(np.int64)
+        u = rng.random(batch) ** (1.0 / (1.0 + horizon_power))
+        k = (u * self.length[idx]).astype(np.int64)
         return idx, k
 
 
@@ -258,7 +263,7 @@ class GSRL:
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
         buf, tr = self.buffer, self.translator
-        idx, k = buf.sample(self.rng, self.s.batch_size)
+        idx, k = buf.sample(self.rng, self.s.batch_size, self.s.horizon_power)
         obs_plus = torch.from_numpy(buf.future[idx, k])  # (B, d⁺): o⁺_{s+k+1}
         if buf.targets is None:
             target = self.pair_targets(buf.start[idx], buf.actions[idx], k)

@@ -11,6 +11,7 @@ buffer_size: 10000
 learning_starts: 16
 train_freq: 1
 gradient_steps: 1
+horizon_power: 0.0
 epsilon: 0.02
 explore_hold: 1
 targets: stored
