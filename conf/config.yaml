@@ -18,6 +18,8 @@ steps: 10000       # adaptation budget in real env steps
 eval_every: 500    # env steps between evaluations
 threads: 1         # torch threads per job (1 is fastest for these small nets, and safe in sweeps)
 cache_dir: ${oc.env:GSRL_CACHE_DIR,"~/.cache/gsrl"}   # trained source policies and forward models
+checkpoint_every: 2000   # env steps between checkpoints in the output dir (0: none); method=gsrl only
+resume: false      # true: continue the interrupted job in hydra.run.dir from its checkpoint
 
 eval:
   episodes: 10            # fixed-seed episodes on the eval env (original initialisation, greedy)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -327,3 +328,37 @@ class GSRL:
         self.running_loss[stuck] = float("inf")
         self.member_age[stuck] = 0
         self.restarts += int(stuck.sum())
+
+    # ---------------------------------------------------------------- checkpoints
+    COUNTERS = ("restarts", "selected", "env_steps", "episodes", "updates", "last_losses")
+
+    def state_dict(self) -> dict[str, Any]:
+        """A snapshot of everything the loop carries between env steps except the env (gsrl.checkpoint)."""
+        return copy.deepcopy(
+            {
+                "translator": self.translator.state_dict(),
+                "target_mu": self.target_mu.state_dict(),
+                "optimiser": self.optimiser.state_dict(),
+                "buffer": vars(self.buffer),
+                "pending": self.pending,
+                "trajectory": (self.traj_obs, self.traj_act),
+                "rng": self.rng.bit_generator.state,
+                "running_loss": self.running_loss,
+                "member_age": self.member_age,
+                **{name: getattr(self, name) for name in self.COUNTERS},
+            }
+        )
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict` in a loop built from the same config."""
+        state = copy.deepcopy(state)
+        self.translator.load_state_dict(state["translator"])
+        self.target_mu.load_state_dict(state["target_mu"])
+        self.optimiser.load_state_dict(state["optimiser"])
+        vars(self.buffer).update(state["buffer"])
+        self.pending = state["pending"]
+        self.traj_obs, self.traj_act = state["trajectory"]
+        self.rng.bit_generator.state = state["rng"]
+        self.running_loss, self.member_age = state["running_loss"], state["member_age"]
+        for name in self.COUNTERS:
+            setattr(self, name, state[name])

@@ -2,13 +2,15 @@
 
 Each artifact lives in ``<cache_dir>/<kind>/<hash>/`` where the hash is taken over exactly the
 config that determines it. It is built in a private temporary folder under a file lock and then
-renamed into place, so parallel jobs build it once and nobody ever reads a half-written file.
+renamed into place, so parallel jobs build it once and nobody ever reads a half-written file. A job
+killed mid-build leaves only its temporary folder, which the next builder of that artifact removes.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import tempfile
@@ -19,6 +21,8 @@ from typing import Any
 from filelock import FileLock
 
 from gsrl.config import ConfigError
+
+log = logging.getLogger(__name__)
 
 
 def config_hash(key: dict[str, Any]) -> str:
@@ -51,11 +55,16 @@ def cached_artifact(
     digest = config_hash(key)
     final = root / digest
     if (final / filename).exists():
+        log.info("cache: using %s/%s", kind, digest)
         return final / filename
     with FileLock(str(root / f"{digest}.lock")):
         if (final / filename).exists():  # built by another job while we waited
+            log.info("cache: using %s/%s, built by another job", kind, digest)
             return final / filename
+        for stale in root.glob(f".tmp-{digest}-*"):  # left by a killed builder: we hold the lock
+            shutil.rmtree(stale, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{digest}-", dir=root))
+        log.info("cache: building %s/%s in %s", kind, digest, tmp.name)
         try:
             build(tmp / filename)
             (tmp / "key.json").write_text(json.dumps(key, indent=2, sort_keys=True, default=str))

@@ -40,6 +40,8 @@ class GSRLConfig:
     eval_every: int = 500
     threads: int = 1
     cache_dir: str = "~/.cache/gsrl"
+    checkpoint_every: int = 2_000
+    resume: bool = False
     eval: EvalConfig = field(default_factory=EvalConfig)
     env: Any = None
     perturbation: Any = None
@@ -108,6 +110,9 @@ def validate(cfg: DictConfig) -> None:
         _is_int(cfg.eval_every) and cfg.eval_every > 0, "eval_every", cfg.eval_every, "must be an integer > 0"
     )
     _require(_is_int(cfg.threads) and cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")
+    every = cfg.checkpoint_every
+    _require(_is_int(every) and every >= 0, "checkpoint_every", every, "must be an integer >= 0 (0: off)")
+    _require(isinstance(cfg.resume, bool), "resume", cfg.resume, "must be true or false")
     _require(cfg.eval.episodes >= 1, "eval.episodes", cfg.eval.episodes, "must be >= 1")
     _require(cfg.eval.grid >= 2, "eval.grid", cfg.eval.grid, "must be >= 2")
     ad = cfg.adaptation

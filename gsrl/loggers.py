@@ -13,6 +13,10 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from gsrl.config import ConfigError
+
+WANDB_MODES = ("offline", "online", "disabled")
+
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
     """Write JSON so that readers see the old file or the new one, never half of one."""
@@ -36,6 +40,14 @@ class MetricsCSV:
 
     def log(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
+        self._write()
+
+    def restore(self, rows: list[dict[str, Any]]) -> None:
+        """Continue a resumed run: its rows up to the checkpoint, and nothing logged after it."""
+        self.rows = list(rows)
+        self._write()
+
+    def _write(self) -> None:
         keys = list(dict.fromkeys(k for r in self.rows for k in r))
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         with tmp.open("w", newline="") as fh:
@@ -48,7 +60,16 @@ class MetricsCSV:
 class NullLogger:
     """``logger=none``: nothing beyond the local files."""
 
-    def start(self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None) -> None:
+    run_id: str | None = None  # kept in checkpoints, so that a resumed job continues its W&B run
+
+    def start(
+        self,
+        config: dict[str, Any],
+        output_dir: Path,
+        name: str | None,
+        group: str | None,
+        run_id: str | None = None,
+    ) -> None:
         pass
 
     def log(self, metrics: dict[str, Any], step: int) -> None:
@@ -76,6 +97,8 @@ class WandbLogger(NullLogger):
         job_type: str | None = "gsrl",
         tags: list[str] | None = None,
     ):
+        if mode not in WANDB_MODES:  # a typo is bad input, not W&B trouble: stop before any work
+            raise ConfigError(f"logger.mode={mode!r} is invalid: allowed: {WANDB_MODES}")
         self.settings = dict(
             project=project,
             mode=mode,
@@ -97,7 +120,15 @@ class WandbLogger(NullLogger):
                 self.run = None
             return None
 
-    def start(self, config: dict[str, Any], output_dir: Path, name: str | None, group: str | None) -> None:
+    def start(
+        self,
+        config: dict[str, Any],
+        output_dir: Path,
+        name: str | None,
+        group: str | None,
+        run_id: str | None = None,
+    ) -> None:
+        """Start the job's W&B run, or continue run ``run_id`` (a resumed job: same id, resume="allow")."""
         import wandb
 
         settings = dict(self.settings)
@@ -108,9 +139,12 @@ class WandbLogger(NullLogger):
             config=config,
             dir=str(output_dir),
             name=name,
+            id=run_id,
+            resume="allow" if run_id else None,
             reinit="finish_previous",
             **settings,
         )
+        self.run_id = self.run.id if self.run is not None else run_id
 
     def log(self, metrics: dict[str, Any], step: int) -> None:
         clean = {k: v for k, v in metrics.items() if not (isinstance(v, float) and math.isnan(v))}

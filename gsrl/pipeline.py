@@ -24,6 +24,15 @@ from tqdm.auto import tqdm
 
 from gsrl.adaptation import GSRL, AdaptationSettings, Diverged
 from gsrl.cache import writable_dir
+from gsrl.checkpoint import (
+    CHECKPOINT,
+    env_state,
+    global_rng_state,
+    load_env_state,
+    previous_run,
+    save_atomic,
+    set_global_rng_state,
+)
 from gsrl.config import ConfigError, validate
 from gsrl.dynamics import collect_transitions, forward_model_errors
 from gsrl.envs import env_spec, make_env
@@ -34,6 +43,7 @@ from gsrl.retrain import Retrain
 from gsrl.translator import Translator
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
+RECOVERY_KEYS = ("steps_to_recovery", "episodes_to_recovery", "steps_to_return")  # set once, by evaluate()
 
 
 def build(node: DictConfig, **kwargs: Any) -> Any:
@@ -106,6 +116,7 @@ class GSRLRun:
 
     def __init__(self, cfg: DictConfig, policy: Any, perturbation: Any):
         self.cfg, self.policy = cfg, policy
+        self.spec = env_spec(cfg.env.id)
         self.forward_model = build(cfg.forward_model)(
             policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir
         )
@@ -175,6 +186,14 @@ class GSRLRun:
     def save(self, path: Path) -> None:
         torch.save(self.translator.state_dict(), path)
 
+    def state_dict(self) -> dict[str, Any]:
+        """The loop and its training env: what a checkpoint needs to continue this run exactly."""
+        return {"agent": self.agent.state_dict(), "env": env_state(self.agent.env, self.spec)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        load_env_state(self.agent.env, self.spec, state["env"])
+
 
 def build_retrain(cfg: DictConfig, perturbation: Any) -> Retrain:
     """A fresh DQN on the perturbed env, with the same full-state initialisation as GSRL's training env."""
@@ -198,6 +217,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     seed_everything(cfg.seed)
     resolved = OmegaConf.to_container(cfg, resolve=True)
     writable_dir(cfg.cache_dir, "cache_dir")
+    if cfg.resume and method == "retrain":
+        raise ConfigError("resume=true is not supported with method=retrain (no checkpoints); drop resume")
+    logger = build_logger(cfg)
+    ended, saved = previous_run(out, resolved) if cfg.resume else (None, None)
+    if ended is not None:  # a requeued job whose run already ended: nothing left to do
+        return ended
 
     spec = env_spec(cfg.env.id)
     perturbation = build(cfg.perturbation)
@@ -216,8 +241,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     )
     diagnostics = runner.diagnostics()
 
-    logger = build_logger(cfg)
-    logger.start(resolved, out, name, group)
+    logger.start(resolved, out, name, group, run_id=saved["wandb_id"] if saved else None)
     metrics_csv = MetricsCSV(out / "metrics.csv")
     map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps)
     maps: list[tuple[str, np.ndarray]] = [("source policy", evaluator.grid_actions)]
@@ -231,6 +255,33 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     }
     status, last, returns = "finished", {}, []
     adapt_started = time.perf_counter()
+    checkpoint_every = cfg.checkpoint_every if method == "gsrl" else 0
+    if saved is not None:
+        runner.load_state_dict(saved["runner"])
+        set_global_rng_state(saved["rng"])
+        summary.update(saved["recovery"])
+        returns, maps, last = saved["returns"], saved["maps"], saved["last"]
+        metrics_csv.restore(saved["rows"])
+        started -= saved["wall_s"]
+        adapt_started -= saved["adapt_s"]
+
+    def save_checkpoint() -> None:
+        """Everything needed to continue from this env step (gsrl.checkpoint), written atomically."""
+        now = time.perf_counter()
+        state = {
+            "config": resolved,
+            "runner": runner.state_dict(),
+            "rng": global_rng_state(),
+            "recovery": {k: summary[k] for k in RECOVERY_KEYS},
+            "returns": returns,
+            "maps": maps,
+            "last": last,
+            "rows": metrics_csv.rows,
+            "wall_s": now - started,
+            "adapt_s": now - adapt_started,
+            "wandb_id": logger.run_id,
+        }
+        save_atomic(out / CHECKPOINT, state)
 
     def evaluate() -> None:
         nonlocal last
@@ -265,14 +316,19 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         last = row
 
     try:
-        evaluate()
-        with tqdm(total=cfg.steps, desc=runner.label, unit="step", mininterval=1.0) as bar:
+        if saved is None:
+            evaluate()
+        bar = tqdm(total=cfg.steps, initial=runner.env_steps, desc=runner.label, unit="step", mininterval=1.0)
+        with bar:
 
             def after_step() -> None:
                 bar.update(1)
                 if runner.env_steps % cfg.eval_every == 0 or runner.env_steps == cfg.steps:
                     evaluate()
                     bar.set_postfix(ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}")
+                steps = runner.env_steps
+                if checkpoint_every and steps % checkpoint_every == 0 and steps < cfg.steps:
+                    save_checkpoint()
 
             runner.train(cfg.steps, after_step)
     except Diverged as exc:
@@ -309,6 +365,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
             )
             save_policy_maps(out / "policy_maps.png", evaluator.grid_states, maps, spec.state_names)
         write_json_atomic(out / "summary.json", summary)
+        if status != "failed":  # the outcome is on disk: a resume returns it, the checkpoint is spent
+            (out / CHECKPOINT).unlink(missing_ok=True)
         logger.log_artifact(out / model_file, artifact_name, "model")
         logger.finish(summary, failed=status != "finished")
     return summary
