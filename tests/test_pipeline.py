@@ -11,6 +11,14 @@ import torch
 from gsrl.config import ConfigError
 from gsrl.pipeline import checkpoint_steps, run
 
+UNSHARED = ("wall_s", "env_steps_per_s", "output_dir")  # differ between any two jobs
+
+
+def run_numbers(summary: dict) -> dict:
+    """A summary without what differs between any two jobs (the clock, the output dir)."""
+    return {k: v for k, v in summary.items() if k not in UNSHARED}
+
+
 FAST = [
     "policy=heuristic",
     "forward_model=oracle",
@@ -65,8 +73,7 @@ def test_run_writes_outputs_and_is_reproducible(compose_cfg, tmp_path):
     wa = torch.load(tmp_path / "a" / "translator.pt")
     wb = torch.load(tmp_path / "b" / "translator.pt")
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
-    for key in ("final_return", "final_agreement", "final_gt_error", "env_steps", "episodes"):
-        assert a[key] == b[key]
+    assert run_numbers(a) == run_numbers(b)
     on_disk = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert on_disk["final_gt_error"] == pytest.approx(a["final_gt_error"])
     assert on_disk["config"]["seed"] == 0 and on_disk["status"] == "finished"

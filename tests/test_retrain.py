@@ -7,7 +7,7 @@ import json
 import pytest
 from test_launch import FAST as LAUNCH_FAST
 from test_launch import SUMMARY_KEYS
-from test_pipeline import FAST, read_metrics
+from test_pipeline import FAST, read_metrics, run_numbers
 
 from gsrl.config import ConfigError
 from gsrl.pipeline import build_logger, run
@@ -54,10 +54,12 @@ def test_retrain_writes_the_same_metrics_and_summary_as_gsrl(compose_cfg, tmp_pa
 
 
 def test_retrain_is_reproducible(compose_cfg, tmp_path):
-    """The seed seeds the DQN: the same seed gives the same evaluations (the DQN did train)."""
+    """The seed seeds the DQN: the same seed gives the same evaluations and summary, another seed others."""
     cfg = compose_cfg(*RETRAIN, "steps=300", "eval_every=150")
-    run(cfg, output_dir=tmp_path / "a")
-    run(cfg, output_dir=tmp_path / "b")
+    a = run(cfg, output_dir=tmp_path / "a")
+    b = run(cfg, output_dir=tmp_path / "b")
+    run(compose_cfg(*RETRAIN, "steps=300", "eval_every=150", "seed=1"), output_dir=tmp_path / "c")
+    assert run_numbers(a) == run_numbers(b)
 
     def rows(out):
         return [
@@ -66,6 +68,7 @@ def test_retrain_is_reproducible(compose_cfg, tmp_path):
         ]
 
     assert rows("a") == rows("b") and len(rows("a")) == 3
+    assert rows("c") != rows("a")
 
 
 def test_bad_method_name_is_one_config_error_naming_the_key(compose_cfg, tmp_path):
