@@ -24,7 +24,7 @@ from gsrl.config import ConfigError
 from gsrl.envs import EnvSpec
 
 CHECKPOINT = "checkpoint.pt"
-# Keys a resumed job may change: they do not enter the run's numbers.
+# Keys a resumed job may change: they do not enter the run's numbers (cache_dir also where interpolated).
 RESUMABLE_CHANGES = ("resume", "checkpoint_every", "threads", "cache_dir", "logger")
 FINAL_STATUSES = ("finished", "diverged")
 
@@ -96,7 +96,7 @@ def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
 
 def check_same_config(saved: dict[str, Any], current: dict[str, Any], source: Path) -> None:
     """A resumed job must run the interrupted job's config; one line names every changed key."""
-    free = lambda key: key.split(".")[0] in RESUMABLE_CHANGES  # noqa: E731
+    free = lambda key: key.split(".")[0] in RESUMABLE_CHANGES or key.endswith(".cache_dir")  # noqa: E731
     old, new = _flatten(saved), _flatten(current)
     changed = sorted(k for k in old.keys() | new.keys() if not free(k) and old.get(k) != new.get(k))
     if changed:

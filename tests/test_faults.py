@@ -130,8 +130,7 @@ def test_killed_job_resumes_to_the_same_numbers(launch, tmp_path):
     proc = spawn(tmp_path, *args, f"hydra.run.dir={killed}")
     kill_when(proc, lambda: (killed / CHECKPOINT).exists())
     assert not (killed / "summary.json").exists()
-    at_kill = load(killed / CHECKPOINT)["runner"]["agent"]["env_steps"]
-    assert at_kill < 700
+    assert load(killed / CHECKPOINT)["runner"]["agent"]["env_steps"] in (200, 400, 600)
     proc = launch(*args, "resume=true", f"hydra.run.dir={killed}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert summary_numbers(killed) == summary_numbers(full)
@@ -150,7 +149,10 @@ def test_resume_of_an_ended_run_returns_its_summary(compose_cfg, tmp_path):
     written = (tmp_path / "out" / "metrics.csv").stat().st_mtime_ns
     again = run(compose_cfg(*cfg, "resume=true"), output_dir=tmp_path / "out")
     assert again == json.loads(json.dumps(first)) and again["status"] == "finished"
-    assert (tmp_path / "out" / "metrics.csv").stat().st_mtime_ns == written
+    moved = run(
+        compose_cfg(*cfg, "resume=true", f"cache_dir={tmp_path / 'moved'}"), output_dir=tmp_path / "out"
+    )
+    assert moved == again and (tmp_path / "out" / "metrics.csv").stat().st_mtime_ns == written
     with pytest.raises(ConfigError) as info:
         run(compose_cfg(*cfg, "resume=true", "lookahead=3"), output_dir=tmp_path / "out")
     message = str(info.value)
