@@ -159,6 +159,7 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
         ("steps=0", "steps"),
         ("eval_every=0", "eval_every"),
         ("threads=0", "threads"),
+        ("checkpoint_every=-1", "checkpoint_every"),
         ("eval.episodes=0", "eval.episodes"),
         ("eval.grid=1", "eval.grid"),
         ("adaptation.population=0", "adaptation.population"),
@@ -258,6 +259,8 @@ def test_schema_rejects_non_integers_naming_the_key(compose_cfg, override):
         ("eval_every", "5"),
         ("beta", "x"),
         ("beta", None),
+        ("checkpoint_every", 1.5),
+        ("resume", "yes"),
     ],
 )
 def test_validate_rejects_wrong_types_in_untyped_configs(compose_cfg, key, value):
