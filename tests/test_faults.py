@@ -248,12 +248,12 @@ def test_parallel_sweep_builds_a_shared_artifact_once(launch, tmp_path):
 def test_kill_mid_build_leaves_nothing_to_load_and_a_later_job_rebuilds(launch, tmp_path):
     """SIGKILL while a forward model is being built: no artifact appears, the next job builds it."""
     cache = tmp_path / "cache"
-    args = [*FAST, *TINY_LEARNED, "forward_model.transitions=40000", "logger=none", f"cache_dir={cache}"]
+    args = [*FAST, *TINY_LEARNED, "forward_model.transitions=20000", "logger=none", f"cache_dir={cache}"]
     args += ["steps=20", "eval_every=20"]
     root = cache / "forward_model"
     proc = spawn(tmp_path, *args, f"hydra.run.dir={tmp_path / 'killed'}")
     kill_when(proc, lambda: root.is_dir() and any(root.glob(".tmp-*")))  # lock held, build under way
-    assert not list(root.glob("*/model.pt")) and not list(root.glob("[0-9a-f]*/"))
+    assert not [p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".tmp-")]
     left = list(root.glob(".tmp-*"))
     proc = launch(*args, f"hydra.run.dir={tmp_path / 'later'}")
     assert proc.returncode == 0, proc.stderr[-3000:]
