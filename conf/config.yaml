@@ -32,3 +32,6 @@ eval:
 hydra:
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [resume]   # a resumed job keeps its W&B run's name

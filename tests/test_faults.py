@@ -218,7 +218,7 @@ def cache_log_lines(root: Path, word: str) -> list[str]:
 
 
 def test_parallel_sweep_builds_a_shared_artifact_once(launch, tmp_path):
-    """4 joblib jobs, 2 at a time, on an empty cache, all needing one learned forward model: one build."""
+    """4 joblib jobs at once, on an empty cache, all needing one learned forward model: one build."""
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     sweep, cache = tmp_path / "sweep", tmp_path / "cache"
     proc = launch(
