@@ -355,7 +355,11 @@ class GSRL:
         self.translator.load_state_dict(state["translator"])
         self.target_mu.load_state_dict(state["target_mu"])
         self.optimiser.load_state_dict(state["optimiser"])
-        vars(self.buffer).update(state["buffer"])
+        for key, value in state["buffer"].items():  # arrays in place: views of them stay valid
+            if isinstance(getattr(self.buffer, key), np.ndarray):
+                getattr(self.buffer, key)[...] = value
+            else:
+                setattr(self.buffer, key, value)
         self.pending = state["pending"]
         self.traj_obs, self.traj_act = state["trajectory"]
         self.rng.bit_generator.state = state["rng"]
