@@ -217,8 +217,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     seed_everything(cfg.seed)
     resolved = OmegaConf.to_container(cfg, resolve=True)
     writable_dir(cfg.cache_dir, "cache_dir")
-    if cfg.resume and method == "retrain":
-        raise ConfigError("resume=true is not supported with method=retrain (no checkpoints); drop resume")
+    if cfg.resume and method != "gsrl":
+        raise ConfigError(f"resume=true is not supported with method={method} (no checkpoints); drop resume")
     logger = build_logger(cfg)
     ended, saved = previous_run(out, resolved) if cfg.resume else (None, None)
     if ended is not None:  # a requeued job whose run already ended: nothing left to do
