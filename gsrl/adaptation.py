@@ -346,7 +346,16 @@ class GSRL:
         self.restarts += int(stuck.sum())
 
     # ---------------------------------------------------------------- checkpoints
-    COUNTERS = ("restarts", "selected", "env_steps", "episodes", "updates", "last_losses")
+    COUNTERS = (
+        "restarts",
+        "selected",
+        "env_steps",
+        "episodes",
+        "updates",
+        "last_losses",
+        "explore_action",
+        "explore_left",
+    )
 
     def state_dict(self) -> dict[str, Any]:
         """A snapshot of everything the loop carries between env steps except the env (gsrl.checkpoint)."""
