@@ -25,8 +25,12 @@ eval:
   grid: 41                # grid × grid true states for agreement, gt error and policy maps
   return_tolerance: 0.05  # recovered: return within 5 % of the source policy's ...
   agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid
-  policy_maps: 4          # policy-map checkpoints besides step 0
+  policy_maps: 4          # policy-map checkpoints besides step 0, evenly spaced evaluations ...
+  map_steps: null         # ... or these env steps (also evaluated), e.g. [0,5000,10000] (figure 7)
 
 hydra:
   job:
     chdir: false
+    config:
+      override_dirname:   # a job's W&B run name: its overrides, minus keys that do not change results
+        exclude_keys: [cache_dir, threads, logger.mode]

@@ -27,6 +27,7 @@ class EvalConfig:
     return_tolerance: float = 0.05
     agreement_threshold: float = 0.95
     policy_maps: int = 4
+    map_steps: list[int] | None = None  # explicit policy-map steps (figure 7's), evaluated as well
 
 
 @dataclass
@@ -48,9 +49,15 @@ class GSRLConfig:
     adaptation: Any = None
     logger: Any = None
     method: Any = None
-    # Hydra creates the run/sweep dir before any job starts: check it first, in one line.
+    # Hydra creates the run/sweep dir before any job starts: check it first, in one line; after a
+    # sweep, name its failed jobs and exit non-zero.
     hydra: Any = field(
-        default_factory=lambda: {"callbacks": {"gsrl_output_dir": {"_target_": "gsrl.config.OutputDirCheck"}}}
+        default_factory=lambda: {
+            "callbacks": {
+                "gsrl_output_dir": {"_target_": "gsrl.config.OutputDirCheck"},
+                "gsrl_failed_jobs": {"_target_": "gsrl.report.FailedJobsCheck"},
+            }
+        }
     )
 
 
@@ -110,6 +117,13 @@ def validate(cfg: DictConfig) -> None:
     _require(_is_int(cfg.threads) and cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")
     _require(cfg.eval.episodes >= 1, "eval.episodes", cfg.eval.episodes, "must be >= 1")
     _require(cfg.eval.grid >= 2, "eval.grid", cfg.eval.grid, "must be >= 2")
+    map_steps = cfg.eval.get("map_steps")
+    _require(
+        map_steps is None or all(_is_int(s) and 0 <= s <= cfg.steps for s in map_steps),
+        "eval.map_steps",
+        None if map_steps is None else list(map_steps),
+        f"must be null or env steps in [0, steps={cfg.steps}]",
+    )
     ad = cfg.adaptation
     _require(ad.population >= 1, "adaptation.population", ad.population, "must be >= 1")
     _require(ad.lr > 0, "adaptation.lr", ad.lr, "must be > 0")

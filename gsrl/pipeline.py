@@ -78,8 +78,10 @@ def build_policy(cfg: DictConfig):
     return build(cfg.policy)
 
 
-def checkpoint_steps(steps: int, eval_every: int, maps: int) -> set[int]:
-    """Evaluation steps at which a policy map is drawn: step 0 and ``maps`` evenly spaced ones."""
+def checkpoint_steps(steps: int, eval_every: int, maps: int, explicit: list[int] | None = None) -> set[int]:
+    """Steps with a policy map: ``explicit`` ones (figure 7), else step 0 and ``maps`` evenly spaced evals."""
+    if explicit is not None:
+        return set(explicit)
     evals = np.array(sorted(set(range(0, steps, eval_every)) | {steps}))
     wanted = np.linspace(0, steps, maps + 1)
     return {int(evals[np.abs(evals - w).argmin()]) for w in wanted}
@@ -219,7 +221,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     logger = build_logger(cfg)
     logger.start(resolved, out, name, group)
     metrics_csv = MetricsCSV(out / "metrics.csv")
-    map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps)
+    map_steps = checkpoint_steps(cfg.steps, cfg.eval_every, cfg.eval.policy_maps, cfg.eval.get("map_steps"))
     maps: list[tuple[str, np.ndarray]] = [("source policy", evaluator.grid_actions)]
     summary: dict[str, Any] = {
         "source_return": evaluator.source_return,
@@ -227,6 +229,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         "steps_to_recovery": None,
         "episodes_to_recovery": None,
         "steps_to_return": None,  # return criterion alone: comparable with retrain's new policy
+        "torch_threads": torch.get_num_threads(),  # as applied in this worker (``threads``)
         **diagnostics,
     }
     status, last, returns = "finished", {}, []
@@ -270,7 +273,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
 
             def after_step() -> None:
                 bar.update(1)
-                if runner.env_steps % cfg.eval_every == 0 or runner.env_steps == cfg.steps:
+                steps = runner.env_steps
+                if steps % cfg.eval_every == 0 or steps == cfg.steps or steps in map_steps:
                     evaluate()
                     bar.set_postfix(ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}")
 
