@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
@@ -14,6 +17,7 @@ from gsrl.pipeline import run
 from gsrl.report import print_summary
 
 register_configs()
+log = logging.getLogger("gsrl")
 
 
 def config_error_line(exc: Exception) -> str:
@@ -30,8 +34,8 @@ def config_error_line(exc: Exception) -> str:
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def main(cfg: DictConfig) -> float:
-    """Run one job and return the scalar a sweeper maximises (mean eval return over the run)."""
+def main(cfg: DictConfig) -> float | None:
+    """Run one job; return the scalar a sweeper maximises (``objective``), None if a sweep's job failed."""
     try:
         summary = run(cfg)
     except (ConfigError, OmegaConfBaseException) as exc:
@@ -39,6 +43,13 @@ def main(cfg: DictConfig) -> float:
             raise
         print(f"gsrl: error: {config_error_line(exc)}", file=sys.stderr)
         sys.exit(2)
+    except Exception:
+        # A runtime failure must not cost the sweep's other jobs: log it here (the job's launch.log),
+        # let the sweep go on; its summary.json says "failed" and FailedJobsCheck exits 1 at the end.
+        if HydraConfig.get().mode != RunMode.MULTIRUN:
+            raise
+        log.exception("job failed; the sweep goes on")
+        return None
     print_summary(summary)
     return summary["objective"]
 

@@ -31,12 +31,18 @@ def policy_map(
 
 
 def save_policy_maps(
-    path: Path, states: np.ndarray, maps: list[tuple[str, np.ndarray]], names: tuple[str, ...]
+    path: Path,
+    states: np.ndarray,
+    maps: list[tuple[str, np.ndarray]],
+    names: tuple[str, ...],
+    title: str | None = None,
 ) -> Path:
     """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG."""
-    fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4), squeeze=False)
-    for ax, (title, actions) in zip(axes[0], maps):
-        policy_map(ax, states, actions, names, title)
+    fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4 + 0.3 * bool(title)), squeeze=False)
+    for ax, (map_title, actions) in zip(axes[0], maps):
+        policy_map(ax, states, actions, names, map_title)
+    if title:
+        fig.suptitle(title)
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
