@@ -1,0 +1,17 @@
+# Slurm through submitit, one array job per sweep: `python launch.py -m hydra/launcher=slurm ...`,
+# plus `hydra.launcher.partition=<yours>` (and `hydra.launcher.account=...`) where the cluster needs it.
+# Every job is single-threaded (threads=1) and small: one CPU and 4 GB fit the default learned model.
+defaults:
+  - submitit_slurm   # the plugin's schema (hydra-submitit-launcher); the keys below override it
+
+timeout_min: 120       # 10,000 GSRL steps take ~3 min (learned f); retraining 120,000 steps ~7 min
+cpus_per_task: 1
+mem_gb: 4
+nodes: 1
+tasks_per_node: 1
+partition: null        # the cluster's default partition
+array_parallelism: 64  # jobs of the sweep running at once
+# Preempted jobs are requeued by submitit and rerun from the start, into the same output dir (a run
+# is seeded, so the rerun is the same run); timeouts are not retried: raise timeout_min instead.
+max_num_timeout: 0
+signal_delay_s: 120
