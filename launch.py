@@ -43,7 +43,7 @@ def main(cfg: DictConfig) -> float | None:
             raise
         print(f"gsrl: error: {config_error_line(exc)}", file=sys.stderr)
         sys.exit(2)
-    except Exception:
+    except Exception:  # RunFailed, or a crash while building (training the policy, …)
         # A runtime failure must not cost the sweep's other jobs: log it here (the job's launch.log),
         # let the sweep go on; its summary.json says "failed" and FailedJobsCheck exits 1 at the end.
         if HydraConfig.get().mode != RunMode.MULTIRUN:

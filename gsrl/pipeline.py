@@ -36,6 +36,10 @@ from gsrl.translator import Translator
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
 
 
+class RunFailed(RuntimeError):
+    """A run that started (outputs, logger) and then raised: its summary.json says ``failed``, why."""
+
+
 def build(node: DictConfig, **kwargs: Any) -> Any:
     """``instantiate`` that lets a component's one-line ConfigError through unwrapped."""
     try:
@@ -285,6 +289,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     except BaseException as exc:
         status = "failed"
         summary["error"] = f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, Exception):  # even a ConfigError: the run had started (Ctrl-C stays as is)
+            raise RunFailed(summary["error"]) from exc
         raise
     finally:
         adapt_s = time.perf_counter() - adapt_started

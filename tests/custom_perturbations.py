@@ -22,3 +22,16 @@ def raises(obs: np.ndarray) -> np.ndarray:
 
 
 NOT_CALLABLE = 3
+
+
+FAIL_AFTER = 1000  # readings: after the logger started (≈ 120 in a test run), before the end (≈ 2,000)
+readings = 0
+
+
+def fails_later(obs: np.ndarray) -> np.ndarray:
+    """three_features until the sensor dies mid-run: a runtime failure, not a config error."""
+    global readings
+    readings += 1
+    if readings > FAIL_AFTER:
+        raise RuntimeError(f"sensor died after {FAIL_AFTER} readings")
+    return three_features(obs)
