@@ -17,8 +17,6 @@ from gsrl.config import ConfigError, register_configs
 from gsrl.pipeline import run
 from gsrl.report import write_report
 
-pytestmark = pytest.mark.slow
-
 TINY = [
     "policy=heuristic",
     "forward_model=oracle",
@@ -70,8 +68,10 @@ def override_dirname(job: Path) -> str:
     return yaml.safe_load((job / ".hydra" / "hydra.yaml").read_text())["hydra"]["job"]["override_dirname"]
 
 
+@pytest.mark.slow  # launch.py end to end
 def test_joblib_sweep_applies_threads_in_each_worker(launch, tmp_path):
     """hydra/launcher=joblib, 2 workers: both jobs finish, each with torch pinned to `threads`."""
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")  # the `launchers` extra
     proc = launch(
         *sweep_args(tmp_path, "logger=none", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"),
         "lookahead=1,3",
@@ -83,8 +83,10 @@ def test_joblib_sweep_applies_threads_in_each_worker(launch, tmp_path):
     assert all(s["status"] == "finished" and s["torch_threads"] == 2 for s in jobs)
 
 
+@pytest.mark.slow  # launch.py end to end
 def test_submitit_local_sweep_runs_jobs_as_subprocesses(launch, tmp_path):
     """hydra/launcher=submitit_local: each job runs in its own submitit process and finishes."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")  # the `launchers` extra
     proc = launch(
         *sweep_args(tmp_path, "logger=none", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"),
         "lookahead=1,3",
@@ -105,6 +107,7 @@ def compose_hydra(*overrides: str):
 
 def test_slurm_launcher_preset_keeps_the_plugin_schema():
     """hydra/launcher=slurm is the plugin's SlurmLauncher with one CPU per job and no fixed partition."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")  # the `launchers` extra
     launcher = compose_hydra("hydra/launcher=slurm", "hydra.launcher.partition=gpu").hydra.launcher
     assert launcher._target_ == "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
     assert (launcher.cpus_per_task, launcher.mem_gb, launcher.timeout_min) == (1, 4, 120)
@@ -141,13 +144,16 @@ def test_paper_presets_compose_with_their_sweeps(name):
 
 def test_tune_preset_is_optuna_over_lookahead_beta_lr():
     """+experiment=tune: Optuna maximises the run's objective over λ, β and the translator's lr."""
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the `launchers` extra
     sweeper = compose_hydra("+experiment=tune").hydra.sweeper
     assert sweeper._target_.endswith("OptunaSweeper") and sweeper.direction == "maximize"
     assert set(sweeper.params) == {"lookahead", "beta", "adaptation.lr"}
 
 
+@pytest.mark.slow  # launch.py end to end
 def test_optuna_runs_two_trials_and_reports_the_best_objective(launch, tmp_path):
     """Two real trials: optuna's best value is the best job's `objective`, its params within the space."""
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the `launchers` extra
     proc = launch(*sweep_args(tmp_path, "logger=none", "+experiment=tune", "hydra.sweeper.n_trials=2"))
     assert proc.returncode == 0, proc.stderr[-3000:]
     jobs = summaries(tmp_path / "sweep")
@@ -161,6 +167,7 @@ def test_optuna_runs_two_trials_and_reports_the_best_objective(launch, tmp_path)
         assert 3e-4 <= s["config"]["adaptation"]["lr"] <= 1e-2
 
 
+@pytest.mark.slow  # launch.py end to end
 def test_failed_job_is_reported_and_the_sweep_goes_on(launch, tmp_path):
     """A job whose sensor dies mid-run: failed in summary.json and W&B; the next job runs; exit 1."""
     proc = launch(
@@ -202,6 +209,7 @@ def mean_std(cell: str) -> tuple[float, float]:
     return float(mean), float(std)
 
 
+@pytest.mark.slow  # launch.py end to end
 def test_paper_fig6a_tiny_sweep_and_its_report(launch, tmp_path):
     """fig6a's sweep, 2 methods × 2 seeds: W&B job types per method; the report matches the summaries."""
     proc = launch(*sweep_args(tmp_path, "logger=wandb", "+experiment=paper_fig6a"), "seed=0,1")
@@ -278,3 +286,34 @@ def test_map_steps_beyond_the_budget_are_rejected(compose_cfg, tmp_path):
     cfg = compose_cfg(*TINY, "logger=none", "eval.map_steps=[0,50]")
     with pytest.raises(ConfigError, match=re.escape("eval.map_steps=[0, 50] is invalid")):
         run(cfg, output_dir=tmp_path / "never")
+
+
+def test_statistics_median_and_iqr_over_the_seeds_that_recovered(tmp_path):
+    """Steps to recovery: quartiles over recovered seeds only; failed jobs count as seeds, not in means."""
+    from gsrl.report import Job, markdown_table, statistics
+
+    def job(seed, steps, end, ret, status="finished"):
+        summary = {
+            "status": status,
+            "config": {"seed": seed},
+            "steps_to_recovery": steps,
+            "recovered_at_end": end,
+            "final_return": ret,
+            "final_agreement": 0.9,
+            "source_return": -120.0,
+            "wall_s": 10.0,
+        }
+        return Job(tmp_path / str(seed), [f"seed={seed}"], summary)
+
+    jobs = [
+        job(0, 1000, True, -120),
+        job(1, 3000, False, -150),
+        job(2, None, False, -200),
+        job(3, 500, True, 0, "failed"),
+    ]
+    stats = statistics(jobs)
+    assert stats["steps_to_recovery_quartiles"] == [1500.0, 2000.0, 2500.0]
+    assert (stats["seeds"], stats["failed"], stats["recovered_at_end"]) == (4, 1, 1)
+    assert stats["final_return"] == pytest.approx((np.mean([-120, -150, -200]), np.std([-120, -150, -200])))
+    row = table_rows(markdown_table({"lookahead=10": stats}))["lookahead=10"]
+    assert row[:3] == ["4 (1 failed)", "1/4", "2000 (1500–2500), 2 seeds"]
