@@ -24,14 +24,14 @@ def raises(obs: np.ndarray) -> np.ndarray:
 NOT_CALLABLE = 3
 
 
-FAIL_AFTER = 1000  # readings: after the logger started (≈ 120 in a test run), before the end (≈ 2,000)
+FAIL_AT = 1000  # after the logger started (≈ 120 readings in a test run), before the end (≈ 2,000)
 readings = 0
 
 
-def fails_later(obs: np.ndarray) -> np.ndarray:
-    """three_features until the sensor dies mid-run: a runtime failure, not a config error."""
+def fails_once(obs: np.ndarray) -> np.ndarray:
+    """three_features with one glitch mid-run, on reading FAIL_AT of this process: a runtime failure."""
     global readings
     readings += 1
-    if readings > FAIL_AFTER:
-        raise RuntimeError(f"sensor died after {FAIL_AFTER} readings")
+    if readings == FAIL_AT:
+        raise RuntimeError(f"sensor glitch at reading {FAIL_AT}")
     return three_features(obs)

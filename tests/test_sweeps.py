@@ -172,7 +172,7 @@ def test_failed_job_is_reported_and_the_sweep_goes_on(launch, tmp_path):
     """A job whose sensor dies mid-run: failed in summary.json and W&B; the next job runs; exit 1."""
     proc = launch(
         *sweep_args(tmp_path, "logger=wandb", "perturbation=custom"),
-        "perturbation.fn=custom_perturbations.fails_later,custom_perturbations.three_features",
+        "perturbation.fn=custom_perturbations.fails_once,custom_perturbations.three_features",
     )
     sweep = tmp_path / "sweep"
     assert proc.returncode == 1, proc.stderr[-3000:]
@@ -182,11 +182,11 @@ def test_failed_job_is_reported_and_the_sweep_goes_on(launch, tmp_path):
     )
     failed, finished = summaries(sweep)
     assert failed["status"] == "failed" and failed["error"].endswith(
-        "raised RuntimeError: sensor died after 1000 readings"
+        "raised RuntimeError: sensor glitch at reading 1000"
     )
-    assert 0 < failed["env_steps"] < 40 and failed["final_return"] is not None  # died after evaluating
+    assert 0 < failed["env_steps"] < 40 and failed["final_return"] is not None  # after its first evaluation
     assert finished["status"] == "finished" and finished["env_steps"] == 40
-    assert "RuntimeError: sensor died" in (sweep / "0" / "launch.log").read_text()
+    assert "RuntimeError: sensor glitch at reading 1000" in (sweep / "0" / "launch.log").read_text()
     for job, exit_code in ((sweep / "0", 1), (sweep / "1", 0)):
         records = wandb_records(job)
         assert records["exit"].exit_code == exit_code

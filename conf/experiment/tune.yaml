@@ -13,6 +13,7 @@ hydra:
     study_name: gsrl_tune
     n_trials: 30
     n_jobs: 2          # trials per batch: run in parallel with hydra/launcher=joblib
+    max_failure_rate: 1.0   # a failed trial is marked failed; the study goes on (README, Failed jobs)
     sampler:
       seed: 0
     params:
