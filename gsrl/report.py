@@ -89,11 +89,11 @@ def read_job(path: Path, rows: bool = True) -> Job:
 
 def configurations(jobs: list[Job]) -> dict[str, list[Job]]:
     """Jobs grouped by their overrides minus ``seed``, labelled by the overrides that differ."""
-    keys = {id(j): tuple(o for o in j.overrides if o.split("=")[0].lstrip("+~") != "seed") for j in jobs}
-    common = set.intersection(*(set(k) for k in keys.values())) if jobs else set()
+    keys = [[o for o in j.overrides if o.split("=")[0].lstrip("+~") != "seed"] for j in jobs]
+    common = set.intersection(*(set(k) for k in keys)) if keys else set()
     groups: dict[str, list[Job]] = {}
-    for job in jobs:
-        label = ",".join(o for o in keys[id(job)] if o not in common) or ",".join(keys[id(job)]) or "defaults"
+    for job, key in zip(jobs, keys):
+        label = ",".join(o for o in key if o not in common) or ",".join(key) or "defaults"
         groups.setdefault(label, []).append(job)
     return {label: sorted(group, key=lambda j: j.seed) for label, group in groups.items()}
 
@@ -210,7 +210,12 @@ def write_report(sweep: Path) -> Path:
     groups = configurations(jobs)
     figures = [
         plot_returns(groups, "env_steps", "environment steps", sweep / "return_vs_env_steps.png"),
-        plot_returns(groups, "episodes", "episodes (adaptation env)", sweep / "return_vs_episodes.png"),
+        plot_returns(
+            groups,
+            "episodes",
+            "episodes (training env: adaptation or retraining)",
+            sweep / "return_vs_episodes.png",
+        ),
     ]
     figures += [
         f
