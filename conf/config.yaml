@@ -10,6 +10,7 @@ defaults:
   - logger: wandb
   - method: gsrl
   - _self_
+  - experiment: null   # a preset of conf/experiment/ (paper figures, tuning), over everything above
 
 seed: 0            # seeds the adaptation run (translator init, exploration, env resets, sampling)
 lookahead: 10      # λ: forward-model steps per target (appendix A)

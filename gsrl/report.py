@@ -3,8 +3,9 @@
     python -m gsrl.report multirun/DATE/TIME     # any sweep dir: basic, joblib, submitit or optuna
 
 reads every job's ``.hydra/overrides.yaml``, ``summary.json``, ``metrics.csv`` and
-``policy_maps.npz`` and writes beside them: ``report.md`` (one table row per configuration),
-``return_vs_env_steps.png``, ``return_vs_episodes.png`` and ``policy_maps_<configuration>.png``.
+``policy_maps.npz`` and writes beside them: ``report.md`` (one table row per configuration, the same
+figures in ``report.json``), ``return_vs_env_steps.png``, ``return_vs_episodes.png`` and
+``policy_maps_<configuration>.png``.
 A configuration is a job's overrides minus ``seed``; only files are read, so it works offline.
 """
 

@@ -132,7 +132,7 @@ PRESETS = {
 def test_paper_presets_compose_with_their_sweeps(name):
     """Each figure's preset: the sweep of the paper (method/λ × 10 seeds) and its fixed settings."""
     params, fixed = PRESETS[name]
-    cfg = compose_hydra(f"+experiment={name}")
+    cfg = compose_hydra(f"experiment={name}")
     assert dict(cfg.hydra.sweeper.params or {}) == params
     assert cfg.hydra.sweeper._target_.endswith("BasicSweeper")
     for key, value in fixed.items():
@@ -143,9 +143,9 @@ def test_paper_presets_compose_with_their_sweeps(name):
 
 
 def test_tune_preset_is_optuna_over_lookahead_beta_lr():
-    """+experiment=tune: Optuna maximises the run's objective over λ, β and the translator's lr."""
+    """experiment=tune: Optuna maximises the run's objective over λ, β and the translator's lr."""
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the `launchers` extra
-    sweeper = compose_hydra("+experiment=tune").hydra.sweeper
+    sweeper = compose_hydra("experiment=tune").hydra.sweeper
     assert sweeper._target_.endswith("OptunaSweeper") and sweeper.direction == "maximize"
     assert set(sweeper.params) == {"lookahead", "beta", "adaptation.lr"}
 
@@ -154,7 +154,7 @@ def test_tune_preset_is_optuna_over_lookahead_beta_lr():
 def test_optuna_runs_two_trials_and_reports_the_best_objective(launch, tmp_path):
     """Two real trials: optuna's best value is the best job's `objective`, its params within the space."""
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")  # the `launchers` extra
-    proc = launch(*sweep_args(tmp_path, "logger=none", "+experiment=tune", "hydra.sweeper.n_trials=2"))
+    proc = launch(*sweep_args(tmp_path, "logger=none", "experiment=tune", "hydra.sweeper.n_trials=2"))
     assert proc.returncode == 0, proc.stderr[-3000:]
     jobs = summaries(tmp_path / "sweep")
     assert len(jobs) == 2 and all(s["status"] == "finished" for s in jobs)
@@ -212,7 +212,7 @@ def mean_std(cell: str) -> tuple[float, float]:
 @pytest.mark.slow  # launch.py end to end
 def test_paper_fig6a_tiny_sweep_and_its_report(launch, tmp_path):
     """fig6a's sweep, 2 methods × 2 seeds: W&B job types per method; the report matches the summaries."""
-    proc = launch(*sweep_args(tmp_path, "logger=wandb", "+experiment=paper_fig6a"), "seed=0,1")
+    proc = launch(*sweep_args(tmp_path, "logger=wandb", "experiment=paper_fig6a"), "seed=0,1")
     assert proc.returncode == 0, proc.stderr[-3000:]
     sweep = tmp_path / "sweep"
     jobs = summaries(sweep)
@@ -265,7 +265,7 @@ def launch_report(sweep: Path) -> str:
 
 def test_paper_fig7_maps_at_explicit_steps(compose_cfg, tmp_path):
     """eval.map_steps: maps at exactly those steps, each evaluated even off the eval_every grid."""
-    cfg = compose_cfg("+experiment=paper_fig7", *TINY, "logger=none", "eval.map_steps=[0,30]")
+    cfg = compose_cfg("experiment=paper_fig7", *TINY, "logger=none", "eval.map_steps=[0,30]")
     run(cfg, output_dir=tmp_path / "out")
     maps = sorted(p.name for p in (tmp_path / "out").glob("policy_map_*.png"))
     assert maps == ["policy_map_0000000.png", "policy_map_0000030.png"]

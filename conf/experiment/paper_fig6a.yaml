@@ -1,6 +1,6 @@
 # @package _global_
 # Figure 6a: GSRL (λ = 10, learned forward model, DQN source policy) against retraining a DQN from
-# scratch, 10 seeds each, both on the same env-step budget: `python launch.py -m +experiment=paper_fig6a`,
+# scratch, 10 seeds each, both on the same env-step budget: `python launch.py -m experiment=paper_fig6a`,
 # then `python -m gsrl.report <the sweep dir>`.
 defaults:
   - override /policy: dqn

@@ -1,6 +1,6 @@
 # @package _global_
 # Figure 6c, the lookahead study: GSRL with the true dynamics as forward model (no model error),
-# λ ∈ {1, 3, 6, 10}, 10 seeds each: `python launch.py -m +experiment=paper_fig6c`.
+# λ ∈ {1, 3, 6, 10}, 10 seeds each: `python launch.py -m experiment=paper_fig6c`.
 defaults:
   - override /policy: dqn
   - override /forward_model: oracle

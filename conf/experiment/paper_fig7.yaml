@@ -1,7 +1,7 @@
 # @package _global_
 # Figure 7: the translated policy π(μ(g⁺(s))) over the true state grid at 0, 5k, 10k, 25k and 40k
 # steps, next to the source policy's map (policy_maps.png in the output dir):
-# `python launch.py +experiment=paper_fig7` (one run; add `-m seed=0,1,2` for more).
+# `python launch.py experiment=paper_fig7` (one run; add `-m seed=0,1,2` for more).
 defaults:
   - override /policy: dqn
   - override /forward_model: learned

@@ -1,6 +1,6 @@
 # @package _global_
 # Tune λ, β and the translator's learning rate with Optuna (TPE sampler), maximising `objective`
-# (summary.json: the mean evaluation return over the run): `python launch.py -m +experiment=tune`.
+# (summary.json: the mean evaluation return over the run): `python launch.py -m experiment=tune`.
 # The best trial is written to the sweep dir's optimization_results.yaml.
 defaults:
   - override /hydra/sweeper: optuna   # hydra-optuna-sweeper
