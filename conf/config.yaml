@@ -10,6 +10,7 @@ defaults:
   - logger: wandb
   - method: gsrl
   - _self_
+  - experiment: null   # a preset of conf/experiment/ (paper figures, tuning), over everything above
 
 seed: 0            # seeds the adaptation run (translator init, exploration, env resets, sampling)
 lookahead: 10      # λ: forward-model steps per target (appendix A)
@@ -27,11 +28,12 @@ eval:
   grid: 41                # grid × grid true states for agreement, gt error and policy maps
   return_tolerance: 0.05  # recovered: return within 5 % of the source policy's ...
   agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid
-  policy_maps: 4          # policy-map checkpoints besides step 0
+  policy_maps: 4          # policy-map checkpoints besides step 0, evenly spaced evaluations ...
+  map_steps: null         # ... or these env steps (also evaluated), e.g. [0,5000,10000] (figure 7)
 
 hydra:
   job:
     chdir: false
     config:
-      override_dirname:
-        exclude_keys: [resume]   # a resumed job keeps its W&B run's name
+      override_dirname:   # a job's W&B run name: its overrides, minus keys that do not change results
+        exclude_keys: [cache_dir, threads, logger.mode, resume]

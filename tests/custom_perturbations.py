@@ -22,3 +22,16 @@ def raises(obs: np.ndarray) -> np.ndarray:
 
 
 NOT_CALLABLE = 3
+
+
+FAIL_AT = 1000  # after the logger started (≈ 120 readings in a test run), before the end (≈ 2,000)
+readings = 0
+
+
+def fails_once(obs: np.ndarray) -> np.ndarray:
+    """three_features with one glitch mid-run, on reading FAIL_AT of this process: a runtime failure."""
+    global readings
+    readings += 1
+    if readings == FAIL_AT:
+        raise RuntimeError(f"sensor glitch at reading {FAIL_AT}")
+    return three_features(obs)
