@@ -322,3 +322,28 @@ def test_pair_targets_are_the_full_rollout_at_each_pairs_horizon():
     full = agent.targets(torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx]))
     want = full[:, torch.arange(len(idx)), torch.from_numpy(k)]
     torch.testing.assert_close(agent.pair_targets(buf.start[idx], buf.actions[idx], k), want)
+
+
+def test_exploratory_actions_are_held_for_explore_hold_steps():
+    """With ε = 1 every action is random; explore_hold=4 repeats each draw for 4 steps."""
+    agent = make_agent("swap_scale", epsilon=1.0, explore_hold=4, learning_starts=10_000)
+    obs = np.zeros(2, np.float32)
+    actions = np.array([agent.act(obs) for _ in range(400)]).reshape(100, 4)
+    assert (actions == actions[:, :1]).all()
+    assert len(np.unique(actions[:, 0])) == 3  # still uniform over the actions, not one repeated
+
+
+@pytest.mark.parametrize("power", [0.0, 1.0, 3.0])
+def test_horizon_power_shapes_the_distribution_of_k(power):
+    """k ~ density ∝ k^p inside each window; p = 0 is uniform (the paper), never beyond a window."""
+    agent = make_agent(lookahead=10, max_steps=30)
+    for _ in range(200):
+        agent.step()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(0), 200_000, power)
+    assert (k < buf.length[idx]).all() and (k >= 0).all()
+    full = buf.length[idx] == 10
+    freq = np.bincount(k[full], minlength=10) / full.sum()
+    edges = np.arange(11) / 10
+    want = edges[1:] ** (1 + power) - edges[:-1] ** (1 + power)  # P(k) for density ∝ x^p on [0, 1)
+    np.testing.assert_allclose(freq, want, atol=0.005)
