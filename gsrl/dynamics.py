@@ -16,6 +16,7 @@ from tqdm.auto import tqdm
 
 from gsrl.cache import cached_artifact
 from gsrl.envs import make_env
+from gsrl.oracles import ORACLES, MountainCarOracle  # noqa: F401  (re-exported)
 from gsrl.policies import Policy
 
 
@@ -23,39 +24,6 @@ class ForwardModel(Protocol):
     """Batched one-step prediction in old-encoding units."""
 
     def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
-
-
-class MountainCarOracle:
-    """MountainCar-v0's true dynamics, written from gymnasium's equations, batched in torch."""
-
-    force, gravity, max_speed = 0.001, 0.0025, 0.07
-    min_position, max_position = -1.2, 0.6
-
-    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        position, velocity = obs[..., 0], obs[..., 1]
-        velocity = velocity + (action.to(obs.dtype) - 1) * self.force
-        velocity = velocity - self.gravity * torch.cos(3 * position)
-        velocity = velocity.clamp(-self.max_speed, self.max_speed)
-        position = (position + velocity).clamp(self.min_position, self.max_position)
-        velocity = torch.where((position <= self.min_position) & (velocity < 0), 0.0, velocity)
-        return torch.stack([position, velocity], dim=-1)
-
-    def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The same equations for λ steps in numpy: ~10x fewer microseconds per tiny op than torch."""
-        position = start[:, 0].numpy().astype(np.float64)
-        velocity = start[:, 1].numpy().astype(np.float64)
-        push = (actions.numpy() - 1) * self.force
-        out = np.empty((*actions.shape, 2), dtype=np.float64)
-        for k in range(actions.shape[1]):
-            velocity = velocity + push[:, k] - self.gravity * np.cos(3 * position)
-            np.clip(velocity, -self.max_speed, self.max_speed, out=velocity)
-            position = np.clip(position + velocity, self.min_position, self.max_position)
-            velocity[(position <= self.min_position) & (velocity < 0)] = 0.0
-            out[:, k, 0], out[:, k, 1] = position, velocity
-        return torch.from_numpy(out).to(start.dtype)
-
-
-ORACLES = {"MountainCar-v0": MountainCarOracle}
 
 
 def oracle(

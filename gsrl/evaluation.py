@@ -131,16 +131,28 @@ class Evaluator:
             grid_err = self._errors(translate(self.grid_new), self.grid_old)
         metrics["translator/gt_error"] = visited_err.pow(2).mean().sqrt().item()
         metrics["translator/gt_error_grid"] = grid_err.pow(2).mean().sqrt().item()
-        for i, name in enumerate(self._dim_names(visited_err.shape[1])):
+        for i, name in enumerate(self.spec.obs_names):
             metrics[f"translator/gt_error_{name}"] = visited_err[:, i].pow(2).mean().sqrt().item()
+        metrics.update(self.agreement_per_dim(translate))
         return metrics
+
+    @torch.no_grad()
+    def agreement_per_dim(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> dict[str, float]:
+        """Agreement when only old channel i is translated (the others true): which channel's error
+        changes π's actions, e.g. a cart position that the dynamics cannot pin down."""
+        translated = translate(self.grid_new)
+        truth = torch.as_tensor(self.grid_old)
+        out = {}
+        for i, name in enumerate(self.spec.obs_names):
+            mixed = truth.clone()
+            mixed[:, i] = translated[:, i]
+            out[f"translator/agreement_{name}"] = float(
+                (self.policy.act(mixed).numpy() == self.grid_actions).mean()
+            )
+        return out
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalise(translated) - self.normalise(torch.as_tensor(truth))
-
-    def _dim_names(self, dim: int) -> list[str]:
-        names = self.spec.state_names
-        return list(names) if len(names) == dim else [f"dim{i}" for i in range(dim)]
 
     def recovered(self, metrics: dict[str, float], tolerance: float, threshold: float) -> bool:
         """Within ``tolerance`` of the source return and agreeing on ≥ ``threshold`` of the grid."""

@@ -111,13 +111,11 @@ class GSRLRun:
         )
         settings: AdaptationSettings = build(cfg.adaptation)
         train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
-        old_space = make_env(cfg.env.id).observation_space
-        if not (np.isfinite(old_space.low).all() and np.isfinite(old_space.high).all()):
-            raise ConfigError(f"env.id={cfg.env.id!r} has unbounded old observations; not supported")
+        spec = env_spec(cfg.env.id)  # the old observations' scale, finite even where gymnasium's is not
         self.translator = Translator(
             new_dim=train_env.observation_space.shape[0],
-            old_low=torch.as_tensor(old_space.low, dtype=torch.float32),
-            old_high=torch.as_tensor(old_space.high, dtype=torch.float32),
+            old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),
+            old_high=torch.as_tensor(spec.obs_high, dtype=torch.float32),
             hidden=settings.hidden,
             members=settings.population,
             normalise_input=settings.normalise_input,
@@ -256,10 +254,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         if steps in map_steps:
             maps.append((f"after {steps} steps", evaluator.grid_actor_actions(actor)))
             image = save_policy_maps(
-                out / f"policy_map_{steps:07d}.png",
-                evaluator.grid_states,
-                [maps[0], maps[-1]],
-                spec.state_names,
+                out / f"policy_map_{steps:07d}.png", spec, evaluator.grid_states, [maps[0], maps[-1]]
             )
             logger.log_image("eval/policy_map", image, step=steps)
         last = row
@@ -307,7 +302,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
                 states=evaluator.grid_states,
                 **{title: a for title, a in maps},
             )
-            save_policy_maps(out / "policy_maps.png", evaluator.grid_states, maps, spec.state_names)
+            save_policy_maps(out / "policy_maps.png", spec, evaluator.grid_states, maps)
         write_json_atomic(out / "summary.json", summary)
         logger.log_artifact(out / model_file, artifact_name, "model")
         logger.finish(summary, failed=status != "finished")

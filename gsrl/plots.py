@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gsrl.envs import EnvSpec  # noqa: E402
+
 ACTION_STYLE = {
     0: ("o", "tab:blue", "left"),
     1: ("s", "tab:green", "no-op"),
@@ -31,12 +33,19 @@ def policy_map(
 
 
 def save_policy_maps(
-    path: Path, states: np.ndarray, maps: list[tuple[str, np.ndarray]], names: tuple[str, ...]
+    path: Path, spec: EnvSpec, states: np.ndarray, maps: list[tuple[str, np.ndarray]]
 ) -> Path:
-    """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG."""
+    """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG.
+
+    The maps span the spec's two ``map_dims``; in more than two state dims they show the grid's
+    slice with the other dims at the centre of the state box.
+    """
+    on_slice = spec.map_slice(states)
+    xy = states[on_slice][:, list(spec.map_dims)]
+    names = tuple(spec.state_names[i] for i in spec.map_dims)
     fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4), squeeze=False)
     for ax, (title, actions) in zip(axes[0], maps):
-        policy_map(ax, states, actions, names, title)
+        policy_map(ax, xy, actions[on_slice], names, title)
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))

@@ -31,6 +31,40 @@ class MountainCarHeuristic:
         return torch.where(obs[..., 1] >= 0, 2, 0).long()
 
 
+class CartPoleHeuristic:
+    """Push toward where the pole is falling (θ + θ̇/2): balances for all 500 steps, blind to the cart."""
+
+    n_actions = 2
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs[..., 2] + 0.5 * obs[..., 3] > 0).long()
+
+
+class AcrobotHeuristic:
+    """Torque in the direction of the second joint's velocity: pumps energy, swings up in ~80 steps."""
+
+    n_actions = 3
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.where(obs[..., 5] > 0, 2, 0).long()
+
+
+HEURISTICS = {
+    "MountainCar-v0": MountainCarHeuristic,
+    "CartPole-v1": CartPoleHeuristic,
+    "Acrobot-v1": AcrobotHeuristic,
+}
+
+
+def heuristic(env_id: str) -> Policy:
+    """The analytic controller of env_id (``policy=heuristic``): no training, for tests and quick runs."""
+    if env_id not in HEURISTICS:
+        raise ConfigError(
+            f"policy=heuristic has no controller for env.id={env_id!r}; allowed: {sorted(HEURISTICS)}"
+        )
+    return HEURISTICS[env_id]()
+
+
 def sb3_algorithm(algo: str) -> type:
     """Map ``policy.algo`` to an SB3 (or sb3-contrib) algorithm class."""
     import stable_baselines3 as sb3

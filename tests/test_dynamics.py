@@ -90,8 +90,8 @@ def test_oracle_rollout_matches_gymnasium_trajectories():
 
 def test_oracle_factory_rejects_envs_without_true_dynamics():
     """forward_model=oracle on an env without an oracle is a one-line config error."""
-    with pytest.raises(ConfigError, match="env.id='CartPole-v1'"):
-        oracle("CartPole-v1")
+    with pytest.raises(ConfigError, match="env.id='LunarLander-v3'"):
+        oracle("LunarLander-v3")
     assert isinstance(oracle(ENV), MountainCarOracle)
 
 

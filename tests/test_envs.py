@@ -96,5 +96,7 @@ def test_grid_spans_position_velocity_box():
 
 def test_unknown_env_is_a_config_error():
     """Only envs with a hidden-state interface are supported, and the error says which."""
-    with pytest.raises(ConfigError, match="env.id='CartPole-v1'.*MountainCar-v0"):
-        make_env("CartPole-v1")
+    with pytest.raises(
+        ConfigError, match="env.id='LunarLander-v3'.*'Acrobot-v1', 'CartPole-v1', 'MountainCar-v0'"
+    ):
+        make_env("LunarLander-v3")

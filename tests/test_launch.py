@@ -38,9 +38,8 @@ def test_single_run_writes_summary_metrics_and_offline_wandb_run(launch, tmp_pat
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= SUMMARY_KEYS
     assert summary["status"] == "finished" and summary["env_steps"] == 300
-    assert summary["config"]["steps"] == 300 and summary["config"]["policy"]["_target_"].endswith(
-        "MountainCarHeuristic"
-    )
+    assert summary["config"]["steps"] == 300
+    assert summary["config"]["policy"] == {"_target_": "gsrl.policies.heuristic", "env_id": "MountainCar-v0"}
     assert summary["source_return"] > -200 and summary["env_steps_per_s"] > 0
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["env_steps"]) for r in rows] == [0, 100, 200, 300]

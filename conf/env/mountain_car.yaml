@@ -1,3 +1,18 @@
 id: MountainCar-v0
 full_state_init: true      # training env resets uniformly over the state space (paper, section 5)
 max_episode_steps: null    # null: gymnasium's registered limit (200)
+dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, MountainCar-v0
+  timesteps: 120000
+  hyperparams:
+    learning_rate: 0.004
+    batch_size: 128
+    buffer_size: 10000
+    learning_starts: 1000
+    gamma: 0.98
+    target_update_interval: 600
+    train_freq: 16
+    gradient_steps: 8
+    exploration_fraction: 0.2
+    exploration_final_eps: 0.07
+    policy_kwargs:
+      net_arch: [256, 256]

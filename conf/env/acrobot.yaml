@@ -1,0 +1,18 @@
+id: Acrobot-v1
+full_state_init: true      # training env resets uniformly over the state box of gsrl.envs (see README)
+max_episode_steps: null    # null: gymnasium's registered limit (500)
+dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
+  timesteps: 100000
+  hyperparams:
+    learning_rate: 0.00063
+    batch_size: 128
+    buffer_size: 50000
+    learning_starts: 0
+    gamma: 0.99
+    target_update_interval: 250
+    train_freq: 4
+    gradient_steps: -1
+    exploration_fraction: 0.12
+    exploration_final_eps: 0.1
+    policy_kwargs:
+      net_arch: [256, 256]

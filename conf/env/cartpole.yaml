@@ -1,0 +1,18 @@
+id: CartPole-v1
+full_state_init: true      # training env resets uniformly over the state box of gsrl.envs (see README)
+max_episode_steps: null    # null: gymnasium's registered limit (500)
+dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
+  timesteps: 50000
+  hyperparams:
+    learning_rate: 0.0023
+    batch_size: 64
+    buffer_size: 100000
+    learning_starts: 1000
+    gamma: 0.99
+    target_update_interval: 10
+    train_freq: 256
+    gradient_steps: 128
+    exploration_fraction: 0.16
+    exploration_final_eps: 0.04
+    policy_kwargs:
+      net_arch: [256, 256]
