@@ -3,6 +3,12 @@
 A perturbation is any callable ``np.ndarray -> np.ndarray`` that maps an *old* observation (or a batch
 of them, shape ``(..., d)``) to its *new* encoding. The :class:`PerturbationWrapper` applies it to
 every observation of an environment and infers the new ``observation_space``.
+
+Families (``conf/perturbation/``): ``permute``, ``affine`` and ``redundant`` are :class:`Linear` maps
+drawn from their own ``seed``; :class:`Monotone` warps each channel; :class:`Noise` adds sensor
+noise (the only stochastic one: the wrapper draws it from an RNG seeded by ``reset(seed=)``);
+:class:`Compose` applies a list of them in order. Drawn parts scale themselves by the old
+observation box of ``env_id`` (known before the change), so one config fits every environment.
 """
 
 from __future__ import annotations
@@ -16,6 +22,23 @@ import numpy as np
 from gsrl.config import ConfigError
 
 ObsFn = Callable[[np.ndarray], np.ndarray]
+
+
+def old_box(env_id: str) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half-range of env_id's old observations (the scale drawn perturbations live in)."""
+    from gsrl.envs import env_spec  # envs imports this module for the wrapper
+
+    spec = env_spec(env_id)
+    return (spec.obs_high + spec.obs_low) / 2, (spec.obs_high - spec.obs_low) / 2
+
+
+def interval_image(matrix: np.ndarray, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact bounds of M·box; a zero coefficient ignores an infinite bound instead of making NaN."""
+    pos, neg = np.clip(matrix, 0, None), np.clip(matrix, None, 0)
+    with np.errstate(invalid="ignore"):
+        terms_low = np.where(pos != 0, pos * low, 0) + np.where(neg != 0, neg * high, 0)
+        terms_high = np.where(pos != 0, pos * high, 0) + np.where(neg != 0, neg * low, 0)
+    return terms_low.sum(1), terms_high.sum(1)
 
 
 class Identity:
@@ -60,10 +83,177 @@ class Linear:
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Interval arithmetic: exact bounds of M·box + c."""
         self._check_width(low.shape[-1])
-        pos, neg = np.clip(self.matrix, 0, None), np.clip(self.matrix, None, 0)
-        new_low = pos @ low + neg @ high + self.offset
-        new_high = pos @ high + neg @ low + self.offset
-        return new_low, new_high
+        new_low, new_high = interval_image(self.matrix, low, high)
+        return new_low + self.offset, new_high + self.offset
+
+
+def well_conditioned(rng: np.random.Generator, rows: int, cols: int, max_gain: float = 2.0) -> np.ndarray:
+    """A random rows × cols matrix of full column rank, singular values in [1/max_gain, max_gain]."""
+    left, _ = np.linalg.qr(rng.standard_normal((rows, cols)))
+    right, _ = np.linalg.qr(rng.standard_normal((cols, cols)))
+    gains = np.exp(rng.uniform(-np.log(max_gain), np.log(max_gain), cols))
+    return left @ np.diag(gains) @ right
+
+
+def permute(env_id: str, seed: int = 0) -> Linear:
+    """o⁺ = o with its channels in a seeded order (never the identity when there are 2+ channels)."""
+    dim = len(old_box(env_id)[0])
+    rng = np.random.default_rng(seed)
+    order = np.arange(dim)
+    while dim > 1 and np.array_equal(order, np.arange(dim)):
+        order = rng.permutation(dim)
+    return Linear(np.eye(dim)[order].tolist())
+
+
+def affine(
+    env_id: str,
+    seed: int = 0,
+    matrix: Sequence[Sequence[float]] | None = None,
+    offset: Sequence[float] | None = None,
+    max_condition: float = 1e3,
+) -> Linear:
+    """o⁺ = M o + c: M, c drawn from ``seed`` (in old normalised units), or given and checked invertible."""
+    centre, half = old_box(env_id)
+    dim = len(centre)
+    if matrix is None:
+        rng = np.random.default_rng(seed)
+        mixing = well_conditioned(rng, dim, dim) / half  # acts on (o - centre) / half_range
+        shift = rng.uniform(-1, 1, dim) if offset is None else np.asarray(offset, dtype=np.float64)
+        return Linear(mixing.tolist(), (shift - mixing @ centre).tolist())
+    given = np.asarray(matrix, dtype=np.float64)
+    if given.shape != (dim, dim):
+        raise ConfigError(
+            f"perturbation.matrix={np.asarray(matrix).tolist()} has shape {given.shape}; "
+            f"allowed: a square {dim}×{dim} invertible matrix for env.id={env_id!r}"
+        )
+    singular = np.linalg.svd(given, compute_uv=False)
+    condition = np.inf if singular[-1] == 0 else singular[0] / singular[-1]
+    if not condition <= max_condition:
+        raise ConfigError(
+            f"perturbation.matrix={given.tolist()} is singular or ill-conditioned (condition number "
+            f"{condition:.3g}); allowed: an invertible matrix with condition number <= {max_condition:g}"
+        )
+    return Linear(given.tolist(), offset)
+
+
+def redundant(
+    env_id: str, seed: int = 0, sensors: int | None = None, dead: int = 1, dead_value: float = 0.0
+) -> Linear:
+    """More channels than before: ``sensors`` seeded mixes of all old channels, then ``dead`` constants."""
+    centre, half = old_box(env_id)
+    dim = len(centre)
+    sensors = dim + 1 if sensors is None else sensors
+    if sensors < dim:
+        raise ConfigError(
+            f"perturbation.sensors={sensors} is invalid: allowed: >= {dim} (the old observation's "
+            f"channels), or the state could not be recovered"
+        )
+    if dead < 0:
+        raise ConfigError(f"perturbation.dead={dead} is invalid: allowed: an integer >= 0")
+    mixing = well_conditioned(np.random.default_rng(seed), sensors, dim) / half
+    matrix = np.vstack([mixing, np.zeros((dead, dim))])
+    offset = np.concatenate([-mixing @ centre, np.full(dead, dead_value)])
+    return Linear(matrix.tolist(), offset.tolist())
+
+
+class Monotone:
+    """Per-channel monotone warp of the old normalised units z: ``tanh(g·z)`` or ``z + g·z³``, g seeded."""
+
+    KINDS = ("tanh", "cubic")
+
+    def __init__(self, env_id: str, kind: str = "tanh", scale: float = 2.0, seed: int = 0):
+        if kind not in self.KINDS:
+            raise ConfigError(f"perturbation.kind={kind!r} is invalid: allowed: {self.KINDS}")
+        if not (np.isfinite(scale) and scale > 0):
+            raise ConfigError(f"perturbation.scale={scale!r} is invalid: allowed: a finite number > 0")
+        self.kind = kind
+        self.centre, self.half = old_box(env_id)
+        # Gains within a factor 2 of scale, each channel increasing or decreasing.
+        rng = np.random.default_rng(seed)
+        self.gain = scale * np.exp(rng.uniform(-np.log(2), np.log(2), len(self.centre)))
+        self.sign = rng.choice([-1.0, 1.0], len(self.centre))
+
+    def _warp(self, obs: np.ndarray) -> np.ndarray:
+        z = (np.asarray(obs, dtype=np.float64) - self.centre) / self.half
+        if self.kind == "tanh":
+            return self.sign * np.tanh(self.gain * z)
+        return self.sign * (z + self.gain * z**3)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        if obs.shape[-1] != len(self.centre):
+            raise ConfigError(
+                f"perturbation=monotone expects the old observation's {len(self.centre)} channels, "
+                f"got {obs.shape[-1]}; put it first in a chain"
+            )
+        return self._warp(obs).astype(np.float32)
+
+    def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A monotone map sends a box's corners to its image's corners."""
+        a, b = self._warp(low), self._warp(high)
+        return np.minimum(a, b), np.maximum(a, b)
+
+
+class Noise:
+    """Additive Gaussian sensor noise, clipped at ``clip`` standard deviations so the space stays exact.
+
+    ``std`` is in units of the old observation's half-range of ``env_id`` (or raw units when
+    ``env_id`` is null). Without an RNG (the evaluation grid) it is the noise-free sensor.
+    """
+
+    stochastic = True
+
+    def __init__(self, std: float | Sequence[float] = 0.02, env_id: str | None = None, clip: float = 4.0):
+        self.std = np.asarray(std, dtype=np.float64)
+        if not (np.all(np.isfinite(self.std)) and np.all(self.std >= 0)):
+            raise ConfigError(f"perturbation.std={std!r} is invalid: allowed: finite numbers >= 0")
+        if not (np.isfinite(clip) and clip > 0):
+            raise ConfigError(f"perturbation.clip={clip!r} is invalid: allowed: a finite number > 0")
+        if env_id is not None:
+            self.std = self.std * old_box(env_id)[1]
+        self.clip = clip
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        if rng is None:
+            return obs.astype(np.float32)
+        noise = np.clip(rng.standard_normal(obs.shape), -self.clip, self.clip)
+        return (obs + noise * self.std).astype(np.float32)
+
+    def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The old box widened by the clipped noise."""
+        return low - self.clip * self.std, high + self.clip * self.std
+
+
+def is_stochastic(perturbation: ObsFn) -> bool:
+    """Whether the perturbation draws from an RNG (then the wrapper passes it one)."""
+    return bool(getattr(perturbation, "stochastic", False))
+
+
+class Compose:
+    """Several perturbations applied in order (``perturbation=chain``): g⁺ = p_n ∘ … ∘ p_1 ∘ g."""
+
+    def __init__(self, parts: Sequence[ObsFn]):
+        if not parts:
+            raise ConfigError("perturbation.parts=[] is invalid: allowed: a non-empty list of perturbations")
+        self.parts = list(parts)
+        self.stochastic = any(is_stochastic(p) for p in self.parts)
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        for part in self.parts:
+            obs = part(obs, rng) if is_stochastic(part) else part(obs)
+        return np.asarray(obs, dtype=np.float32)
+
+    def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each part's bounds of the previous part's box (infinite from a part without bounds on)."""
+        for part in self.parts:
+            part_bounds = getattr(part, "bounds", None)
+            if part_bounds is None:
+                dim = np.asarray(part(((low + high) / 2).astype(np.float32))).shape[-1]
+                low, high = np.full(dim, -np.inf), np.full(dim, np.inf)
+            else:
+                low, high = part_bounds(low, high)
+        return low, high
 
 
 def import_callable(path: str, key: str) -> ObsFn:
@@ -123,8 +313,15 @@ class Custom:
         return np.full(dim, -np.inf), np.full(dim, np.inf)
 
 
+NOISE_STREAM = 0x5E7509  # keeps the sensor-noise stream apart from every other use of a seed
+
+
 class PerturbationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Emit o⁺ = p(o) instead of o, with a float32 Box space of the new shape."""
+    """Emit o⁺ = p(o) instead of o, with a float32 Box space of the new shape.
+
+    A stochastic perturbation (sensor noise) draws from the wrapper's own RNG, re-seeded by every
+    ``reset(seed=)``: seeded runs are reproducible and the env's own RNG stream is left untouched.
+    """
 
     def __init__(self, env: gym.Env, perturbation: ObsFn):
         gym.utils.RecordConstructorArgs.__init__(self, perturbation=perturbation)
@@ -143,9 +340,19 @@ class PerturbationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArg
             low=np.asarray(low, dtype=np.float32), high=np.asarray(high, dtype=np.float32)
         )
         self._shape = self.observation_space.shape
+        self.stochastic = is_stochastic(perturbation)
+        self.noise_rng = np.random.default_rng(NOISE_STREAM)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.noise_rng = np.random.default_rng([seed, NOISE_STREAM])
+        return super().reset(seed=seed, options=options)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        out = np.asarray(self.perturbation(observation), dtype=np.float32)
+        if self.stochastic:
+            out = np.asarray(self.perturbation(observation, self.noise_rng), dtype=np.float32)
+        else:
+            out = np.asarray(self.perturbation(observation), dtype=np.float32)
         if out.shape != self._shape:
             path = getattr(self.perturbation, "path", None)
             name = "perturbation" if path is None else f"perturbation.fn={path!r}"

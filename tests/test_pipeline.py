@@ -97,3 +97,16 @@ def test_policy_map_checkpoints_are_evaluation_steps(steps, every, maps):
     evaluated = set(range(0, steps, every)) | {steps}
     assert {0, steps} <= chosen <= evaluated
     assert len(chosen) == min(maps + 1, len(evaluated))
+
+
+@pytest.mark.slow
+def test_redundant_sensors_change_the_dimension_end_to_end(compose_cfg, tmp_path):
+    """o⁺ ∈ R⁴ (three mixed sensors, one dead) for o ∈ R²: μ maps 4 -> 2 and learns from f alone."""
+    cfg = compose_cfg(*FAST, "perturbation=redundant", "steps=2000", "eval_every=1000", "seed=1")
+    summary = run(cfg, output_dir=tmp_path / "out")
+    weights = torch.load(tmp_path / "out" / "translator.pt")
+    assert weights["mu.w1"].shape[1] == 4 and weights["mu.w2"].shape[2] == 2
+    rows = read_metrics(tmp_path / "out" / "metrics.csv")
+    grid0, grid1 = float(rows[0]["translator/gt_error_grid"]), float(rows[-1]["translator/gt_error_grid"])
+    assert summary["status"] == "finished" and grid1 < 0.5 * grid0, (grid0, grid1)
+    assert float(rows[-1]["eval/agreement"]) > float(rows[0]["eval/agreement"])
