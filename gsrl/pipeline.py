@@ -1,7 +1,8 @@
 """Build the whole experiment from a config and run it: ``run(cfg) -> summary dict``.
 
 ``method=gsrl`` (the default) adapts the source policy through a translator; ``method=retrain``
-trains a new DQN on the perturbed env instead. Both share the evaluation schedule, the metrics, the
+trains a new DQN on the perturbed env instead; ``method=inverse_dynamics`` trains the translator
+through an inverse dynamics model (appendix B). Both share the evaluation schedule, the metrics, the
 outputs and the logging below, so their runs compare on one chart.
 """
 
@@ -28,6 +29,7 @@ from gsrl.config import ConfigError, validate
 from gsrl.dynamics import collect_transitions, forward_model_errors
 from gsrl.envs import env_spec, make_env
 from gsrl.evaluation import Actor, Evaluator
+from gsrl.inverse_dynamics import InverseDynamicsRun
 from gsrl.loggers import MetricsCSV, NullLogger, write_json_atomic
 from gsrl.plots import save_policy_maps
 from gsrl.retrain import Retrain
@@ -85,11 +87,12 @@ def checkpoint_steps(steps: int, eval_every: int, maps: int) -> set[int]:
     return {int(evals[np.abs(evals - w).argmin()]) for w in wanted}
 
 
-METHODS = ("gsrl", "retrain")
+METHODS = ("gsrl", "retrain", "inverse_dynamics")
 
 
 def method_name(cfg: DictConfig) -> str:
-    """``method.name``, checked: ``gsrl`` (the default) or ``retrain`` (the paper's baseline)."""
+    """``method.name``, checked: ``gsrl`` (the default), ``retrain`` (the paper's baseline) or
+    ``inverse_dynamics`` (the paper's appendix B)."""
     name = cfg.method.name if cfg.get("method") is not None else "gsrl"
     if name not in METHODS:
         raise ConfigError(f"method.name={name!r} is invalid: allowed: {METHODS}")
@@ -200,7 +203,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     spec = env_spec(cfg.env.id)
     perturbation = build(cfg.perturbation)
     policy = build_policy(cfg)
-    runner = GSRLRun(cfg, policy, perturbation) if method == "gsrl" else build_retrain(cfg, perturbation)
+    if method == "gsrl":
+        runner = GSRLRun(cfg, policy, perturbation)
+    elif method == "inverse_dynamics":
+        runner = InverseDynamicsRun(cfg, policy, perturbation, build, policy_cache_key(cfg))
+    else:
+        runner = build_retrain(cfg, perturbation)
     evaluator = Evaluator(
         cfg.env.id,
         spec,

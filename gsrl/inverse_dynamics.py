@@ -1,0 +1,265 @@
+"""The paper's alternative (appendix B, ``method=inverse_dynamics``): learn μ through an inverse model.
+
+An inverse dynamics model f⁻¹(o_t, o_{t+1}) ≈ a_t is trained on old-encoding transitions from before
+the change. After the change the agent acts with a_t = π(μ(o⁺_t)) (ε-greedy) and μ is trained so that
+f⁻¹(μ(o⁺_t), μ(o⁺_{t+1})) predicts the action it really took (cross-entropy), plus β × the decoder's
+reconstruction of o⁺_t and o⁺_{t+1} (Huber, as in equation 9). Like GSRL, the loop never sees a
+reward, a hidden state or an old observation. The paper reports it unstable: μ's early translations
+are impossible transitions on which f⁻¹ is biased, and there is no lookahead to trade variance
+for bias.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from gsrl.adaptation import AdaptationSettings, Diverged
+from gsrl.cache import cached_artifact
+from gsrl.dynamics import Transitions, collect_transitions, split_by_episode
+from gsrl.evaluation import Actor, Evaluator
+from gsrl.policies import Policy
+from gsrl.translator import Translator
+
+
+class InverseDynamicsModel(nn.Module):
+    """f⁻¹: [o_t, o_{t+1} - o_t] (standardised) -> action logits, an MLP of ReLU layers."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3):
+        super().__init__()
+        sizes = [2 * obs_dim] + [hidden] * layers
+        blocks: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            blocks += [nn.Linear(a, b), nn.ReLU()]
+        self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], n_actions))
+        for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
+            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
+
+    def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
+        """Fit input shifts and scales on the training split (a step's Δo is tiny next to o)."""
+        self.obs_mean.copy_(obs.mean(0))
+        self.obs_std.copy_(obs.std(0).clamp_min(1e-6))
+        self.delta_mean.copy_(delta.mean(0))
+        self.delta_std.copy_(delta.std(0).clamp_min(1e-8))
+
+    def forward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        x = (obs - self.obs_mean) / self.obs_std
+        dx = (next_obs - obs - self.delta_mean) / self.delta_std
+        return self.net(torch.cat([x, dx], dim=-1))
+
+
+def train_inverse_model(
+    data: Transitions,
+    n_actions: int,
+    hidden: int,
+    layers: int,
+    lr: float,
+    epochs: int,
+    batch_size: int,
+    seed: int,
+) -> InverseDynamicsModel:
+    """Fit the taken actions with cross-entropy and Adam."""
+    torch.manual_seed(seed)
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    nxt = torch.as_tensor(data.next_obs, dtype=torch.float32)
+    act = torch.as_tensor(data.actions).long()
+    model = InverseDynamicsModel(obs.shape[1], n_actions, hidden, layers)
+    model.set_normalisation(obs, nxt - obs)
+    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    generator = torch.Generator().manual_seed(seed)
+    for _ in tqdm(range(epochs), desc="inverse model", unit="epoch", leave=False):
+        for idx in torch.randperm(len(obs), generator=generator).split(batch_size):
+            loss = nn.functional.cross_entropy(model(obs[idx], nxt[idx]), act[idx])
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+    return model.eval().requires_grad_(False)
+
+
+@torch.no_grad()
+def inverse_model_accuracy(model: InverseDynamicsModel, data: Transitions) -> float:
+    """Fraction of transitions whose taken action f⁻¹ recovers (held-out data)."""
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    nxt = torch.as_tensor(data.next_obs, dtype=torch.float32)
+    return float((model(obs, nxt).argmax(-1).numpy() == data.actions).mean())
+
+
+def learned_inverse_model(
+    env_id: str,
+    policy: Policy,
+    policy_key: dict,
+    cache_dir: str,
+    transitions: int = 50_000,
+    epsilon: float = 0.3,
+    full_state_init: bool = True,
+    holdout: float = 0.1,
+    hidden: int = 256,
+    layers: int = 3,
+    lr: float = 1e-3,
+    epochs: int = 30,
+    batch_size: int = 256,
+    seed: int = 0,
+) -> tuple[InverseDynamicsModel, float]:
+    """The cached inverse model for this exact configuration (trained on first use) and its held-out
+    accuracy; the data are the learned forward model's: ε-greedy source-policy transitions."""
+    key = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir")}
+    key["policy"] = policy_key
+
+    def build(path: Path) -> None:
+        data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
+        train, held = split_by_episode(data, holdout)
+        model = train_inverse_model(train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
+        blob = {"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1]}
+        torch.save({**blob, "accuracy": inverse_model_accuracy(model, held)}, path)
+
+    path = cached_artifact(cache_dir, "inverse_model", key, "model.pt", build)
+    blob = torch.load(path, weights_only=True)
+    model = InverseDynamicsModel(blob["obs_dim"], policy.n_actions, hidden, layers)
+    model.load_state_dict(blob["state_dict"])
+    return model.eval().requires_grad_(False), float(blob["accuracy"])
+
+
+class TransitionBuffer:
+    """Ring buffer of real transitions (o⁺_t, a_t, o⁺_{t+1}) in the new encoding."""
+
+    def __init__(self, capacity: int, new_dim: int):
+        self.capacity, self.size, self.pos = capacity, 0, 0
+        self.obs = np.zeros((capacity, new_dim), np.float32)
+        self.actions = np.zeros(capacity, np.int64)
+        self.next_obs = np.zeros((capacity, new_dim), np.float32)
+
+    def add(self, obs: np.ndarray, action: int, next_obs: np.ndarray) -> None:
+        self.obs[self.pos], self.actions[self.pos], self.next_obs[self.pos] = obs, action, next_obs
+        self.pos = (self.pos + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+
+class InverseDynamicsAdaptation:
+    """One adaptation run of appendix B: interaction, transition buffer, action-matching updates."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        policy: Policy,
+        inverse_model: InverseDynamicsModel,
+        translator: Translator,
+        settings: AdaptationSettings,
+        epsilon: float,
+        beta: float,
+        seed: int,
+    ):
+        self.env, self.policy, self.inverse_model, self.translator = env, policy, inverse_model, translator
+        self.s, self.epsilon, self.beta = settings, epsilon, beta
+        self.rng = np.random.default_rng(seed)
+        env.action_space.seed(seed)
+        self.optimiser = torch.optim.Adam(translator.parameters(), lr=settings.lr)
+        self.buffer = TransitionBuffer(settings.buffer_size, env.observation_space.shape[0])
+        self.env_steps = self.episodes = 0
+        self.last_losses: dict[str, float] = {}
+        self.obs, _ = env.reset(seed=seed)
+
+    def act(self, obs: np.ndarray) -> int:
+        """a_t = π(μ(o⁺_t)), ε-greedy: the actions are the labels, so they must vary."""
+        if self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.policy.n_actions))
+        return int(self.policy.act(self.translator.translate(torch.from_numpy(obs[None]), 0))[0])
+
+    def step(self) -> None:
+        """One real env step, stored, and one update once the buffer holds learning_starts steps."""
+        action = self.act(self.obs)
+        next_obs, _, terminated, truncated, _ = self.env.step(action)
+        self.buffer.add(self.obs, action, next_obs)
+        self.translator.input_norm.update(torch.from_numpy(next_obs[None]))
+        self.env_steps += 1
+        self.obs = next_obs
+        if terminated or truncated:
+            self.episodes += 1
+            self.obs, _ = self.env.reset()
+        if self.buffer.size >= self.s.learning_starts:
+            self.update()
+
+    def update(self) -> None:
+        """One gradient step: cross-entropy of f⁻¹(μ(o⁺_t), μ(o⁺_{t+1})) on a_t + β × reconstruction."""
+        buf, tr = self.buffer, self.translator
+        idx = self.rng.integers(0, buf.size, self.s.batch_size)
+        pair = torch.from_numpy(np.concatenate([buf.obs[idx], buf.next_obs[idx]]))  # (2B, d⁺)
+        y = tr.encode(pair)[0]  # (2B, d) normalised old units
+        old = tr.to_old(y)
+        logits = self.inverse_model(old[: len(idx)], old[len(idx) :])
+        action_loss = nn.functional.cross_entropy(logits, torch.from_numpy(buf.actions[idx]))
+        rec = nn.functional.huber_loss(tr.decode(y[None])[0], tr.standardise(pair), delta=self.s.huber_delta)
+        loss = action_loss + self.beta * rec
+        if not torch.isfinite(loss):
+            raise Diverged(f"non-finite loss at env step {self.env_steps}: {float(loss)}")
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimiser.step()
+        self.last_losses = {
+            "loss/translation": action_loss.item(),
+            "loss/reconstruction": rec.item(),
+            "loss/total": loss.item(),
+        }
+
+
+class InverseDynamicsRun:
+    """``method=inverse_dynamics`` as the pipeline drives it, with GSRL's metric and summary names."""
+
+    label = "inverse dynamics"  # progress bar
+    artifact = ("translator.pt", "translator")
+
+    def __init__(
+        self, cfg: Any, policy: Policy, perturbation: Any, build: Callable[..., Any], policy_key: dict
+    ):
+        from gsrl.envs import env_spec, make_env
+
+        settings: AdaptationSettings = build(cfg.adaptation)
+        self.inverse_model, self.accuracy = build(cfg.method.model)(
+            policy=policy, policy_key=policy_key, cache_dir=cfg.cache_dir
+        )
+        env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+        spec = env_spec(cfg.env.id)
+        self.translator = Translator(
+            new_dim=env.observation_space.shape[0],
+            old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),
+            old_high=torch.as_tensor(spec.obs_high, dtype=torch.float32),
+            hidden=settings.hidden,
+            members=1,
+            normalise_input=settings.normalise_input,
+        )
+        self.normalise = self.translator.to_normalised
+        self.agent = InverseDynamicsAdaptation(
+            env, policy, self.inverse_model, self.translator, settings, cfg.method.epsilon, cfg.beta, cfg.seed
+        )
+
+    @property
+    def env_steps(self) -> int:
+        return self.agent.env_steps
+
+    @property
+    def episodes(self) -> int:
+        return self.agent.episodes
+
+    def diagnostics(self) -> dict[str, Any]:
+        """The inverse model's held-out accuracy on old-encoding transitions (cf. f's errors for GSRL)."""
+        return {"inverse_model/accuracy": self.accuracy}
+
+    def evaluate(self, evaluator: Evaluator) -> tuple[dict[str, Any], Actor]:
+        """The translator's metrics (same names as GSRL's) and π∘μ as an actor."""
+        translate = lambda o: self.translator.translate(o, 0)  # noqa: E731
+        metrics = {**evaluator.evaluate(translate), **self.agent.last_losses, "population/selected": 0}
+        return metrics, evaluator.translated_actor(translate)
+
+    def train(self, steps: int, after_step: Callable[[], None]) -> None:
+        while self.agent.env_steps < steps:
+            self.agent.step()
+            after_step()
+
+    def save(self, path: Path) -> None:
+        torch.save(self.translator.state_dict(), path)
