@@ -2,6 +2,7 @@
 
     python -m gsrl.bench                       # the issue's grid: {heuristic, dqn} × {oracle, learned}
     python -m gsrl.bench --policies heuristic --forward-models oracle --seeds 10 -o adaptation.tau=0.02
+    python -m gsrl.bench --suite --policies dqn --forward-models oracle --seeds 5   # envs × families
 
 Prints a markdown table and writes ``bench.json`` (and every job's outputs) under ``--out``.
 """
@@ -137,6 +138,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=[],
         help="extra Hydra override for every job (repeatable)",
     )
+    parser.add_argument(
+        "--suite",
+        action="store_true",
+        help="every --envs × --families (× policies × forward models) instead of MountainCar + swap_scale",
+    )
+    parser.add_argument("--envs", nargs="+", default=["mountain_car", "cartpole", "acrobot"])
+    parser.add_argument("--families", nargs="+", default=["affine", "monotone", "redundant"])
     parser.add_argument("--out", default="bench_results")
     args = parser.parse_args(argv)
     # Per-job progress bars would interleave in one terminal; tqdm reads this when it is imported.
@@ -149,20 +157,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"eval_every={args.eval_every}",
         "logger=none",
         "threads=1",
-        "perturbation=swap_scale",
         "lookahead=10",
         "beta=1",
         *args.override,
     ]
+    problems = (
+        {f"{e} {fam} ": [f"env={e}", f"perturbation={fam}"] for e in args.envs for fam in args.families}
+        if args.suite
+        else {"": ["perturbation=swap_scale"]}
+    )
     configs = {
-        f"{p}+{f}": [f"policy={p}", f"forward_model={f}"]
+        f"{name}{p}+{f}": [*problem, f"policy={p}", f"forward_model={f}"]
+        for name, problem in problems.items()
         for p in args.policies
         for f in args.forward_models
         if "gsrl" in args.methods
     }
     if "retrain" in args.methods:  # the paper's baseline: no forward model, its own budget
         configs |= {
-            f"{p}+retrain": [f"policy={p}", "method=retrain", f"steps={args.retrain_steps}"]
+            f"{name}{p}+retrain": [*problem, f"policy={p}", "method=retrain", f"steps={args.retrain_steps}"]
+            for name, problem in problems.items()
             for p in args.policies
         }
     # Build each configuration's cached policy and forward model once, before the parallel jobs.
@@ -172,7 +186,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     with ProcessPoolExecutor(args.workers) as pool:
         futures = {
             (name, seed): pool.submit(
-                run_job, base + overrides + [f"seed={seed}"], str(out / name / f"seed{seed}")
+                run_job,
+                base + overrides + [f"seed={seed}"],
+                str(out / name.replace(" ", "_") / f"seed{seed}"),
             )
             for name, overrides in configs.items()
             for seed in range(args.seeds)

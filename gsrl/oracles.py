@@ -43,34 +43,53 @@ class MountainCarOracle:
         return torch.from_numpy(out).to(start.dtype)
 
 
-class CartPoleOracle:
+class NumpyOracle:
+    """Torch in and out, numpy float64 inside: these tiny element-wise ops cost ~5x less in numpy."""
+
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        out = self.step(obs.detach().numpy().astype(np.float64), action.numpy())
+        return torch.from_numpy(out).to(obs.dtype)
+
+    def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """λ steps from ``start`` (B, d) through ``actions`` (B, λ): (B, λ, d)."""
+        obs, acts = start.numpy().astype(np.float64), actions.numpy()
+        out = np.empty((*acts.shape, obs.shape[-1]))
+        for k in range(acts.shape[1]):
+            obs = out[:, k] = self.step(obs, acts[:, k])
+        return torch.from_numpy(out).to(start.dtype)
+
+
+class CartPoleOracle(NumpyOracle):
     """CartPole-v1's dynamics: gymnasium's Euler step (τ = 0.02) of the cart-pole equations."""
 
     gravity, masscart, masspole, length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
 
-    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        x, x_dot, theta, theta_dot = obs.unbind(-1)
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        x, x_dot, theta, theta_dot = np.moveaxis(obs, -1, 0)
         total_mass = self.masspole + self.masscart
         polemass_length = self.masspole * self.length
-        force = torch.where(action == 1, self.force_mag, -self.force_mag).to(obs.dtype)
-        cos, sin = torch.cos(theta), torch.sin(theta)
+        force = np.where(action == 1, self.force_mag, -self.force_mag)
+        cos, sin = np.cos(theta), np.sin(theta)
         temp = (force + polemass_length * theta_dot**2 * sin) / total_mass
         theta_acc = (self.gravity * sin - cos * temp) / (
             self.length * (4.0 / 3.0 - self.masspole * cos**2 / total_mass)
         )
         x_acc = temp - polemass_length * theta_acc * cos / total_mass
-        return torch.stack(
+        return np.stack(
             [
                 x + self.tau * x_dot,
                 x_dot + self.tau * x_acc,
                 theta + self.tau * theta_dot,
                 theta_dot + self.tau * theta_acc,
             ],
-            dim=-1,
+            axis=-1,
         )
 
 
-class AcrobotOracle:
+class AcrobotOracle(NumpyOracle):
     """Acrobot-v1's dynamics ("book" equations): one RK4 step of dt = 0.2, velocities clipped.
 
     The old observation (cos θ1, sin θ1, cos θ2, sin θ2, θ̇1, θ̇2) determines the state, and the
@@ -79,46 +98,44 @@ class AcrobotOracle:
 
     dt, m1, m2, l1, lc1, lc2, moi, g = 0.2, 1.0, 1.0, 1.0, 0.5, 0.5, 1.0, 9.8
     max_vel_1, max_vel_2 = 4 * math.pi, 9 * math.pi
-    torques = (-1.0, 0.0, 1.0)
+    torques = np.array([-1.0, 0.0, 1.0])
 
-    def _derivs(self, s: torch.Tensor, torque: torch.Tensor) -> torch.Tensor:
+    def _derivs(self, s: np.ndarray, torque: np.ndarray) -> np.ndarray:
         m1, m2, l1, lc1, lc2, g = self.m1, self.m2, self.l1, self.lc1, self.lc2, self.g
-        t1, t2, dt1, dt2 = s.unbind(-1)
-        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * torch.cos(t2)) + 2 * self.moi
-        d2 = m2 * (lc2**2 + l1 * lc2 * torch.cos(t2)) + self.moi
-        phi2 = m2 * lc2 * g * torch.cos(t1 + t2 - math.pi / 2.0)
+        t1, t2, dt1, dt2 = np.moveaxis(s, -1, 0)
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * np.cos(t2)) + 2 * self.moi
+        d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(t2)) + self.moi
+        phi2 = m2 * lc2 * g * np.cos(t1 + t2 - math.pi / 2.0)
         phi1 = (
-            -m2 * l1 * lc2 * dt2**2 * torch.sin(t2)
-            - 2 * m2 * l1 * lc2 * dt2 * dt1 * torch.sin(t2)
-            + (m1 * lc1 + m2 * l1) * g * torch.cos(t1 - math.pi / 2)
+            -m2 * l1 * lc2 * dt2**2 * np.sin(t2)
+            - 2 * m2 * l1 * lc2 * dt2 * dt1 * np.sin(t2)
+            + (m1 * lc1 + m2 * l1) * g * np.cos(t1 - math.pi / 2)
             + phi2
         )
-        ddt2 = (torque + d2 / d1 * phi1 - m2 * l1 * lc2 * dt1**2 * torch.sin(t2) - phi2) / (
+        ddt2 = (torque + d2 / d1 * phi1 - m2 * l1 * lc2 * dt1**2 * np.sin(t2) - phi2) / (
             m2 * lc2**2 + self.moi - d2**2 / d1
         )
         ddt1 = -(d2 * ddt2 + phi1) / d1
-        return torch.stack([dt1, dt2, ddt1, ddt2], dim=-1)
+        return np.stack([dt1, dt2, ddt1, ddt2], axis=-1)
 
-    def step_state(self, s: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def step_state(self, s: np.ndarray, action: np.ndarray) -> np.ndarray:
         """One env step on states (θ1, θ2, θ̇1, θ̇2), angles unwrapped."""
-        torque = torch.as_tensor(self.torques, dtype=s.dtype)[action.long()]
+        torque = self.torques[np.asarray(action, dtype=np.int64)]
         h = self.dt
         k1 = self._derivs(s, torque)
         k2 = self._derivs(s + h / 2 * k1, torque)
         k3 = self._derivs(s + h / 2 * k2, torque)
         k4 = self._derivs(s + h * k3, torque)
         ns = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        limits = torch.tensor([math.inf, math.inf, self.max_vel_1, self.max_vel_2], dtype=s.dtype)
-        return torch.maximum(torch.minimum(ns, limits), -limits)
+        limits = np.array([np.inf, np.inf, self.max_vel_1, self.max_vel_2])
+        return np.clip(ns, -limits, limits)
 
-    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        t1 = torch.atan2(obs[..., 1], obs[..., 0])
-        t2 = torch.atan2(obs[..., 3], obs[..., 2])
-        ns = self.step_state(torch.stack([t1, t2, obs[..., 4], obs[..., 5]], dim=-1), action)
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        t1 = np.arctan2(obs[..., 1], obs[..., 0])
+        t2 = np.arctan2(obs[..., 3], obs[..., 2])
+        ns = self.step_state(np.stack([t1, t2, obs[..., 4], obs[..., 5]], axis=-1), action)
         n1, n2 = ns[..., 0], ns[..., 1]
-        return torch.stack(
-            [torch.cos(n1), torch.sin(n1), torch.cos(n2), torch.sin(n2), ns[..., 2], ns[..., 3]], dim=-1
-        )
+        return np.stack([np.cos(n1), np.sin(n1), np.cos(n2), np.sin(n2), ns[..., 2], ns[..., 3]], axis=-1)
 
 
 ORACLES = {"MountainCar-v0": MountainCarOracle, "CartPole-v1": CartPoleOracle, "Acrobot-v1": AcrobotOracle}
