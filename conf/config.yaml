@@ -26,6 +26,7 @@ eval:
   return_tolerance: 0.05  # recovered: return within 5 % of the source policy's ...
   agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid
   policy_maps: 4          # policy-map checkpoints besides step 0
+  action_tolerance: 0.2   # continuous actions agree when every entry differs by less (Pendulum: 5 % of [-2, 2])
 
 hydra:
   job:

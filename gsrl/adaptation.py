@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from gsrl.dynamics import ForwardModel, rollout, rollout_to
-from gsrl.policies import Policy
+from gsrl.policies import Policy, action_layout, env_action, random_action
 from gsrl.translator import PopulationMLP, Translator
 
 
@@ -68,10 +68,12 @@ class WindowBuffer:
         old_dim: int,
         members: int,
         store_targets: bool,
+        action_shape: tuple[int, ...] = (),
+        action_dtype: type = np.int64,
     ):
         self.capacity, self.size, self.pos = capacity, 0, 0
         self.start = np.zeros((capacity, new_dim), np.float32)
-        self.actions = np.zeros((capacity, lookahead), np.int64)
+        self.actions = np.zeros((capacity, lookahead, *action_shape), action_dtype)
         self.future = np.zeros((capacity, lookahead, new_dim), np.float32)
         self.length = np.zeros(capacity, np.int64)  # real steps in the window (1..λ)
         self.targets = (
@@ -100,6 +102,11 @@ class WindowBuffer:
         idx = rng.integers(0, self.size, batch)
         k = (rng.random(batch) * self.length[idx]).astype(np.int64)
         return idx, k
+
+
+def repeat_rows(actions: torch.Tensor, members: int) -> torch.Tensor:
+    """One copy of the action rows per member (discrete (B, λ) or continuous (B, λ, A))."""
+    return actions.repeat(members, *[1] * (actions.dim() - 1))
 
 
 def scale_free_score(
@@ -146,7 +153,8 @@ class GSRL:
             new_dim,
             old_dim,
             members,
-            store_targets=settings.targets == "stored",
+            settings.targets == "stored",
+            *action_layout(env.action_space),
         )
         self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.running_loss = torch.full((members,), float("inf"))
@@ -161,14 +169,14 @@ class GSRL:
     # ---------------------------------------------------------------- interaction
     def _new_episode(self, obs: np.ndarray) -> None:
         self.traj_obs: list[np.ndarray] = [obs]
-        self.traj_act: list[int] = []
+        self.traj_act: list[int | np.ndarray] = []
 
-    def act(self, obs: np.ndarray) -> int:
+    def act(self, obs: np.ndarray) -> int | np.ndarray:
         """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy."""
         if self.rng.random() < self.s.epsilon:
-            return int(self.rng.integers(self.policy.n_actions))
+            return random_action(self.env.action_space, self.rng)
         x = self.translator.translate(torch.from_numpy(obs[None]), self.selected)
-        return int(self.policy.act(x)[0])
+        return env_action(self.policy.act(x)[0])
 
     def step(self) -> None:
         """One real env step, the windows it completes, and the scheduled updates."""
@@ -206,7 +214,7 @@ class GSRL:
         n, lam = len(self.pending), self.lookahead
         new_dim = self.pending[0][0].shape[0]
         start = np.stack([w[0] for w in self.pending])
-        actions = np.zeros((n, lam), np.int64)
+        actions = np.zeros((n, *self.buffer.actions.shape[1:]), self.buffer.actions.dtype)
         future = np.zeros((n, lam, new_dim), np.float32)
         length = np.array([w[3] for w in self.pending])
         for i, (_, a, f, k) in enumerate(self.pending):
@@ -226,7 +234,7 @@ class GSRL:
         tr = self.translator
         members, batch = tr.members, start.shape[0]
         x0 = tr.to_old(self.target_mu(tr.standardise(start)))
-        future = rollout(self.forward_model, x0.reshape(members * batch, -1), actions.repeat(members, 1))
+        future = rollout(self.forward_model, x0.reshape(members * batch, -1), repeat_rows(actions, members))
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
     @torch.no_grad()
@@ -239,7 +247,7 @@ class GSRL:
         final = rollout_to(
             self.forward_model,
             x0.reshape(members * batch, -1),
-            torch.from_numpy(actions).repeat(members, 1),
+            repeat_rows(torch.from_numpy(actions), members),
             steps,
         )
         return tr.to_normalised(final).reshape(members, batch, -1)

@@ -27,6 +27,7 @@ class EvalConfig:
     return_tolerance: float = 0.05
     agreement_threshold: float = 0.95
     policy_maps: int = 4
+    action_tolerance: float = 0.2
 
 
 @dataclass
@@ -110,6 +111,8 @@ def validate(cfg: DictConfig) -> None:
     _require(_is_int(cfg.threads) and cfg.threads >= 1, "threads", cfg.threads, "must be an integer >= 1")
     _require(cfg.eval.episodes >= 1, "eval.episodes", cfg.eval.episodes, "must be >= 1")
     _require(cfg.eval.grid >= 2, "eval.grid", cfg.eval.grid, "must be >= 2")
+    tolerance_ok = _is_number(cfg.eval.action_tolerance) and cfg.eval.action_tolerance > 0
+    _require(tolerance_ok, "eval.action_tolerance", cfg.eval.action_tolerance, "must be a number > 0")
     ad = cfg.adaptation
     _require(ad.population >= 1, "adaptation.population", ad.population, "must be >= 1")
     _require(ad.lr > 0, "adaptation.lr", ad.lr, "must be > 0")

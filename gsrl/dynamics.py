@@ -17,7 +17,7 @@ from tqdm.auto import tqdm
 from gsrl.cache import cached_artifact
 from gsrl.envs import make_env
 from gsrl.oracles import ORACLES, MountainCarOracle  # noqa: F401  (re-exported)
-from gsrl.policies import Policy
+from gsrl.policies import Policy, env_action, random_action
 
 
 class ForwardModel(Protocol):
@@ -43,12 +43,16 @@ def oracle(
 
 
 class LearnedForwardModel(nn.Module):
-    """The paper's MLP: [o, one-hot a] -> normalised Δo, 3 hidden layers of 256 ReLU units."""
+    """The paper's MLP: [o, one-hot a] -> normalised Δo, 3 hidden layers of 256 ReLU units.
 
-    def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3):
+    With continuous actions (``n_actions == 0``) the action vector of ``action_dim`` entries is
+    fed as it is instead of the one-hot code.
+    """
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3, action_dim: int = 0):
         super().__init__()
         self.n_actions = n_actions
-        sizes = [obs_dim + n_actions] + [hidden] * layers
+        sizes = [obs_dim + (n_actions or action_dim)] + [hidden] * layers
         blocks: list[nn.Module] = []
         for a, b in zip(sizes[:-1], sizes[1:]):
             blocks += [nn.Linear(a, b), nn.ReLU()]
@@ -65,8 +69,11 @@ class LearnedForwardModel(nn.Module):
 
     def normalised_delta(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = (obs - self.obs_mean) / self.obs_std
-        onehot = nn.functional.one_hot(action.long(), self.n_actions).to(obs.dtype)
-        return self.net(torch.cat([x, onehot], dim=-1))
+        if self.n_actions:
+            code = nn.functional.one_hot(action.long(), self.n_actions).to(obs.dtype)
+        else:
+            code = action.reshape(len(obs), -1).to(obs.dtype)
+        return self.net(torch.cat([x, code], dim=-1))
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return obs + self.normalised_delta(obs, action) * self.delta_std + self.delta_mean
@@ -77,7 +84,7 @@ class Transitions:
     """Old-encoding experience gathered before the change, grouped by episode for λ-step checks."""
 
     obs: np.ndarray  # (N, d)
-    actions: np.ndarray  # (N,)
+    actions: np.ndarray  # (N,) indices, or (N, A) continuous actions
     next_obs: np.ndarray  # (N, d)
     episode: np.ndarray  # (N,) episode index
 
@@ -90,13 +97,13 @@ def collect_transitions(
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)
     obs, _ = env.reset(seed=seed)
-    rows: list[tuple[np.ndarray, int, np.ndarray, int]] = []
+    rows: list[tuple[np.ndarray, int | np.ndarray, np.ndarray, int]] = []
     episode = 0
     for _ in tqdm(range(steps), desc="forward-model data", unit="step", mininterval=1.0, leave=False):
         if rng.random() < epsilon:
-            action = int(rng.integers(policy.n_actions))
+            action = random_action(env.action_space, rng)
         else:
-            action = int(policy.act(torch.as_tensor(obs[None]))[0])
+            action = env_action(policy.act(torch.as_tensor(obs[None]))[0])
         next_obs, _, terminated, truncated, _ = env.step(action)
         rows.append((obs, action, next_obs, episode))
         obs = next_obs
@@ -139,7 +146,8 @@ def train_forward_model(
     obs = torch.as_tensor(data.obs, dtype=torch.float32)
     act = torch.as_tensor(data.actions)
     delta = torch.as_tensor(data.next_obs, dtype=torch.float32) - obs
-    model = LearnedForwardModel(obs.shape[1], n_actions, hidden, layers)
+    action_dim = 0 if n_actions else int(np.prod(data.actions.shape[1:]))
+    model = LearnedForwardModel(obs.shape[1], n_actions, hidden, layers, action_dim)
     model.set_normalisation(obs, delta)
     target = (delta - model.delta_mean) / model.delta_std
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
@@ -239,10 +247,13 @@ def learned(
         data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
         train, _ = split_by_episode(data, holdout)
         model = train_forward_model(train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
-        torch.save({"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1]}, path)
+        action_dim = 0 if policy.n_actions else int(np.prod(data.actions.shape[1:]))
+        torch.save(
+            {"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1], "action_dim": action_dim}, path
+        )
 
     path = cached_artifact(cache_dir, "forward_model", key, "model.pt", build)
     blob = torch.load(path, weights_only=True)
-    model = LearnedForwardModel(blob["obs_dim"], policy.n_actions, hidden, layers)
+    model = LearnedForwardModel(blob["obs_dim"], policy.n_actions, hidden, layers, blob.get("action_dim", 0))
     model.load_state_dict(blob["state_dict"])
     return model.eval().requires_grad_(False)

@@ -38,6 +38,12 @@ def _acrobot_observe(states: np.ndarray) -> np.ndarray:
     )
 
 
+def _pendulum_observe(states: np.ndarray) -> np.ndarray:
+    """Pendulum's g: (θ, θ̇) -> (cos θ, sin θ, θ̇)."""
+    s = np.asarray(states, dtype=np.float64)
+    return np.stack([np.cos(s[..., 0]), np.sin(s[..., 0]), s[..., 1]], -1).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class EnvSpec:
     """What evaluation needs to know about an environment's hidden state.
@@ -119,6 +125,19 @@ SPECS: dict[str, EnvSpec] = {
         obs_low=np.array([-1, -1, -1, -1, -4 * np.pi, -9 * np.pi]),
         obs_high=np.array([1, 1, 1, 1, 4 * np.pi, 9 * np.pi]),
         obs_names=("cos_theta1", "sin_theta1", "cos_theta2", "sin_theta2", "theta1_dot", "theta2_dot"),
+    ),
+    # Continuous torque in [-2, 2]; θ̇ is clipped to ±8 by gymnasium.
+    "Pendulum-v1": EnvSpec(
+        env_id="Pendulum-v1",
+        state_low=np.array([-np.pi, -8.0]),
+        state_high=np.array([np.pi, 8.0]),
+        get_state=_get_state,
+        set_state=_set_state,
+        observe=_pendulum_observe,
+        state_names=("theta", "theta_dot"),
+        obs_low=np.array([-1.0, -1.0, -8.0]),
+        obs_high=np.array([1.0, 1.0, 8.0]),
+        obs_names=("cos_theta", "sin_theta", "theta_dot"),
     ),
 }
 

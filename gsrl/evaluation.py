@@ -14,7 +14,7 @@ import torch
 
 from gsrl.envs import EnvSpec, make_env
 from gsrl.perturbations import ObsFn
-from gsrl.policies import Policy, policy_actions
+from gsrl.policies import Policy, env_action, policy_actions
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # observations (N, d) -> actions (N,)
 Actor = Callable[[torch.Tensor], torch.Tensor]  # new observations o⁺ (N, d⁺) -> greedy actions (N,)
@@ -51,7 +51,7 @@ def run_episodes(
         truth.append(np.stack([spec.observe(spec.get_state(envs[i])) for i in live]))
         actions = act(obs[live])
         for i, a in zip(live, actions):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+            obs[i], reward, terminated, truncated, _ = envs[i].step(env_action(a))
             returns[i] += reward
             lengths[i] += 1
             active[i] = not (terminated or truncated)
@@ -78,8 +78,10 @@ class Evaluator:
         seed: int,
         grid: int,
         max_episode_steps: int | None = None,
+        action_tolerance: float = 0.2,
     ):
         self.env_id, self.spec, self.perturbation, self.policy = env_id, spec, perturbation, policy
+        self.action_tolerance = action_tolerance
         self.normalise = normalise
         self.seeds = [seed + i for i in range(episodes)]
         self.max_episode_steps = max_episode_steps
@@ -112,7 +114,7 @@ class Evaluator:
             eps = run_episodes(
                 self.env_id, self.perturbation, act, self.seeds, self.spec, self.max_episode_steps
             )
-        agreement = float((self.grid_actor_actions(act_new) == self.grid_actions).mean())
+        agreement = self.agreement(self.grid_actor_actions(act_new))
         metrics = {
             "eval/return": float(eps.returns.mean()),
             "eval/return_std": float(eps.returns.std()),
@@ -146,10 +148,16 @@ class Evaluator:
         for i, name in enumerate(self.spec.obs_names):
             mixed = truth.clone()
             mixed[:, i] = translated[:, i]
-            out[f"translator/agreement_{name}"] = float(
-                (self.policy.act(mixed).numpy() == self.grid_actions).mean()
-            )
+            out[f"translator/agreement_{name}"] = self.agreement(self.policy.act(mixed).numpy())
         return out
+
+    def agreement(self, actions: np.ndarray) -> float:
+        """Fraction of grid states where ``actions`` match π(g(s)): equal indices, or continuous
+        actions within ``action_tolerance`` in every entry."""
+        if self.policy.n_actions:
+            return float((actions == self.grid_actions).mean())
+        gap = np.abs(actions - self.grid_actions).reshape(len(actions), -1).max(1)
+        return float((gap < self.action_tolerance).mean())
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalise(translated) - self.normalise(torch.as_tensor(truth))

@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 
 from gsrl.adaptation import AdaptationSettings, Diverged
 from gsrl.cache import cached_artifact
+from gsrl.config import ConfigError
 from gsrl.dynamics import Transitions, collect_transitions, split_by_episode
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy
@@ -219,6 +220,11 @@ class InverseDynamicsRun:
     ):
         from gsrl.envs import env_spec, make_env
 
+        if not policy.n_actions:
+            raise ConfigError(
+                f"method=inverse_dynamics is invalid for env.id={cfg.env.id!r}: allowed: envs with discrete "
+                "actions (its inverse model classifies the taken action)"
+            )
         settings: AdaptationSettings = build(cfg.adaptation)
         self.inverse_model, self.accuracy = build(cfg.method.model)(
             policy=policy, policy_key=policy_key, cache_dir=cfg.cache_dir

@@ -56,7 +56,7 @@ class NumpyOracle:
     def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """λ steps from ``start`` (B, d) through ``actions`` (B, λ): (B, λ, d)."""
         obs, acts = start.numpy().astype(np.float64), actions.numpy()
-        out = np.empty((*acts.shape, obs.shape[-1]))
+        out = np.empty((*acts.shape[:2], obs.shape[-1]))
         for k in range(acts.shape[1]):
             obs = out[:, k] = self.step(obs, acts[:, k])
         return torch.from_numpy(out).to(start.dtype)
@@ -138,4 +138,23 @@ class AcrobotOracle(NumpyOracle):
         return np.stack([np.cos(n1), np.sin(n1), np.cos(n2), np.sin(n2), ns[..., 2], ns[..., 3]], axis=-1)
 
 
-ORACLES = {"MountainCar-v0": MountainCarOracle, "CartPole-v1": CartPoleOracle, "Acrobot-v1": AcrobotOracle}
+class PendulumOracle(NumpyOracle):
+    """Pendulum-v1's dynamics: torque clipped to ±2, semi-implicit Euler step (dt = 0.05), θ̇ clipped to ±8."""
+
+    g, m, length, dt, max_speed, max_torque = 10.0, 1.0, 1.0, 0.05, 8.0, 2.0
+
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        theta, speed = np.arctan2(obs[..., 1], obs[..., 0]), obs[..., 2]
+        u = np.clip(np.asarray(action, dtype=np.float64)[..., 0], -self.max_torque, self.max_torque)
+        accel = 3 * self.g / (2 * self.length) * np.sin(theta) + 3.0 / (self.m * self.length**2) * u
+        speed = np.clip(speed + accel * self.dt, -self.max_speed, self.max_speed)
+        theta = theta + speed * self.dt
+        return np.stack([np.cos(theta), np.sin(theta), speed], axis=-1)
+
+
+ORACLES = {
+    "Pendulum-v1": PendulumOracle,
+    "MountainCar-v0": MountainCarOracle,
+    "CartPole-v1": CartPoleOracle,
+    "Acrobot-v1": AcrobotOracle,
+}

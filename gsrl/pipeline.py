@@ -219,6 +219,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         cfg.eval.seed,
         cfg.eval.grid,
         cfg.env.max_episode_steps,
+        cfg.eval.action_tolerance,
     )
     diagnostics = runner.diagnostics()
 

@@ -22,8 +22,11 @@ ACTION_STYLE = {
 def policy_map(
     ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tuple[str, ...], title: str
 ) -> None:
-    """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right."""
-    for action in np.unique(actions):
+    """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right;
+    continuous actions (N, A) as the colour of their first entry."""
+    if actions.ndim == 2:
+        ax.scatter(states[:, 0], states[:, 1], s=8, c=actions[:, 0], cmap="coolwarm", marker="s")
+    for action in np.unique(actions) if actions.ndim == 1 else []:
         marker, colour, label = ACTION_STYLE.get(int(action), ("+", "grey", f"action {action}"))
         pick = actions == action
         ax.scatter(states[pick, 0], states[pick, 1], s=8, marker=marker, c=colour, label=label)
@@ -47,7 +50,8 @@ def save_policy_maps(
     for ax, (title, actions) in zip(axes[0], maps):
         policy_map(ax, xy, actions[on_slice], names, title)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    if labels:
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+from functools import partial
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -15,7 +16,8 @@ from gsrl.config import ConfigError
 
 
 class Policy(Protocol):
-    """π: old observations (N, d) float32 -> greedy discrete actions (N,) int64."""
+    """π: old observations (N, d) float32 -> greedy actions: (N,) int64 indices, or, when
+    ``n_actions == 0`` (continuous actions), (N, A) float32 vectors inside the env's action Box."""
 
     n_actions: int
 
@@ -49,10 +51,25 @@ class AcrobotHeuristic:
         return torch.where(obs[..., 5] > 0, 2, 0).long()
 
 
+class PendulumHeuristic:
+    """Energy pumping (full torque with θ̇ while below the upright energy), then PD control at the top."""
+
+    n_actions = 0  # continuous torque in [-2, 2]
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        cos, sin, speed = obs[..., 0], obs[..., 1], obs[..., 2]
+        theta = torch.atan2(sin, cos)
+        energy = 0.5 * speed**2 / 15 + cos  # 1 at rest upright; θ̈ = 15 sin θ + 3u, so dE/dt ∝ θ̇·u
+        pump = torch.where(energy < 1, 2.0, -2.0) * torch.where(speed >= 0, 1.0, -1.0)
+        pd = (-10 * theta - 2 * speed).clamp(-2, 2)
+        return torch.where(cos > 0.85, pd, pump)[..., None].float()
+
+
 HEURISTICS = {
     "MountainCar-v0": MountainCarHeuristic,
     "CartPole-v1": CartPoleHeuristic,
     "Acrobot-v1": AcrobotHeuristic,
+    "Pendulum-v1": PendulumHeuristic,
 }
 
 
@@ -118,36 +135,64 @@ class SB3Policy:
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.model.policy._predict(obs, deterministic=True).reshape(-1).long()
+        actions = self.model.policy._predict(obs, deterministic=True)
+        if self.n_actions:
+            return actions.reshape(-1).long()
+        space = self.model.action_space  # SAC/TD3 act in [-1, 1]: SB3's predict() rescales the same way
+        low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
+        if self.model.policy.squash_output:
+            return low + (actions.reshape(len(obs), -1) + 1) * (high - low) / 2
+        return torch.maximum(torch.minimum(actions.reshape(len(obs), -1), high), low)
 
 
-def train_dqn(env_id: str, seed: int, timesteps: int, hyperparams: dict[str, Any], path: Path):
-    """Train an SB3 DQN on the *original* encoding (rl-baselines3-zoo hyperparameters)."""
-    from stable_baselines3 import DQN
-
+def train_sb3(env_id: str, algo: str, seed: int, timesteps: int, hyperparams: dict[str, Any], path: Path):
+    """Train an SB3 model on the *original* encoding (rl-baselines3-zoo hyperparameters)."""
     env = gym.make(env_id)
     env.reset(seed=seed)
     params = dict(hyperparams)
     params["policy_kwargs"] = dict(params.get("policy_kwargs") or {})
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
+    model = sb3_algorithm(algo)("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
     model.learn(total_timesteps=timesteps, progress_bar=True)
     model.save(path)
     env.close()
 
 
-def trained_dqn(
-    env_id: str, seed: int, timesteps: int, hyperparams: dict[str, Any], cache_dir: str
+def trained_sb3(
+    env_id: str, seed: int, timesteps: int, hyperparams: dict[str, Any], cache_dir: str, algo: str = "DQN"
 ) -> SB3Policy:
-    """The cached DQN source policy for this exact configuration, trained on first use."""
+    """The cached source policy for this exact configuration, trained on first use."""
     key = {"env_id": env_id, "seed": seed, "timesteps": timesteps, "hyperparams": hyperparams}
+    if algo != "DQN":  # DQN's keys predate the other algorithms: their cached policies stay valid
+        key["algo"] = algo
     path = cached_artifact(
         cache_dir,
         "policy",
         key,
         "model.zip",
-        lambda out: train_dqn(env_id, seed, timesteps, hyperparams, out),
+        lambda out: train_sb3(env_id, algo, seed, timesteps, hyperparams, out),
     )
-    return SB3Policy(path, "DQN", env_id=env_id)
+    return SB3Policy(path, algo, env_id=env_id)
+
+
+trained_dqn = partial(trained_sb3, algo="DQN")  # policy=dqn
+
+
+def random_action(space: gym.spaces.Space, rng: np.random.Generator) -> int | np.ndarray:
+    """An exploration action from ``rng``: an index, or uniform over the action Box."""
+    if isinstance(space, gym.spaces.Discrete):
+        return int(rng.integers(space.n))
+    return rng.uniform(space.low, space.high).astype(np.float32)
+
+
+def env_action(action: torch.Tensor | np.ndarray) -> int | np.ndarray:
+    """One policy output as ``env.step`` takes it: an int index, or a float32 vector."""
+    action = np.asarray(action)
+    return int(action) if action.ndim == 0 else action.astype(np.float32)
+
+
+def action_layout(space: gym.spaces.Space) -> tuple[tuple[int, ...], type]:
+    """Shape and dtype of one action in buffers: () int64 indices, or (A,) float32 vectors."""
+    return ((), np.int64) if isinstance(space, gym.spaces.Discrete) else (space.shape, np.float32)
 
 
 def policy_actions(policy: Policy, obs: np.ndarray) -> np.ndarray:

@@ -29,6 +29,8 @@ OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml")
 REQUIRED = {
     ("perturbation", "custom"): ["perturbation.fn=custom_perturbations.three_features"],
     ("policy", "sb3"): ["policy.path=PLACEHOLDER"],
+    ("policy", "sac"): ["env=pendulum"],  # the zoo's SAC hyperparameters live in conf/env/pendulum.yaml
+    ("env", "pendulum"): ["policy=sac"],  # continuous actions: no DQN
 }
 
 

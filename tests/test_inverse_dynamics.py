@@ -56,3 +56,11 @@ def test_inverse_dynamics_run_learns_and_logs_like_gsrl(compose_cfg, tmp_path):
     assert summary["inverse_model/accuracy"] > 0.9
     on_disk = json.loads((tmp_path / "id" / "summary.json").read_text())
     assert on_disk["config"]["method"]["name"] == "inverse_dynamics"
+
+
+def test_inverse_dynamics_rejects_continuous_actions(compose_cfg, tmp_path):
+    """Its inverse model classifies actions: Pendulum's torques are a one-line error naming the method."""
+    from gsrl.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"method=inverse_dynamics is invalid for env.id='Pendulum-v1'"):
+        run(compose_cfg(*FAST, "env=pendulum", "method=inverse_dynamics"), output_dir=tmp_path / "x")

@@ -128,3 +128,43 @@ def test_cartpole_oracle_ignores_the_cart_position():
     obs = torch.tensor([[0.0, 0.3, 0.05, -0.2], [1.7, 0.3, 0.05, -0.2]], dtype=torch.float64)
     out = f(obs, torch.tensor([1, 1]))
     torch.testing.assert_close(out[1] - out[0], torch.tensor([1.7, 0, 0, 0], dtype=torch.float64))
+
+
+def test_pendulum_oracle_matches_gymnasium_with_continuous_torques():
+    """Pendulum's oracle takes (B, 1) torques, clips them to ±2 and θ̇ to ±8 like gymnasium (float32 u)."""
+    spec = env_spec("Pendulum-v1")
+    env = gym.make("Pendulum-v1").unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(spec.state_low, spec.state_high, (5000, 2))
+    torques = rng.uniform(-3, 3, (5000, 1)).astype(np.float32)  # a third beyond the ±2 clip
+    nxt = []
+    for state, torque in zip(states, torques):
+        spec.set_state(env, state)
+        env.step(torque)
+        nxt.append([np.cos(env.state[0]), np.sin(env.state[0]), env.state[1]])
+    obs = np.stack([np.cos(states[:, 0]), np.sin(states[:, 0]), states[:, 1]], -1)
+    pred = oracle("Pendulum-v1")(torch.tensor(obs), torch.tensor(torques)).numpy()
+    assert (np.abs(np.array(nxt)[:, 2]) == 8).sum() > 100  # the speed clip was exercised
+    np.testing.assert_allclose(pred, np.array(nxt), rtol=0, atol=1e-6)  # gymnasium multiplies u in float32
+    many = rollout(
+        oracle("Pendulum-v1"), torch.tensor(obs[:50]), torch.tensor(rng.uniform(-2, 2, (50, 7, 1)))
+    )
+    assert many.shape == (50, 7, 3)
+
+
+def test_pendulum_heuristic_swings_up():
+    """policy=heuristic on Pendulum: energy pumping then PD, continuous (N, 1) torques in [-2, 2]."""
+    policy = heuristic("Pendulum-v1")
+    actions = policy_actions(policy, env_spec("Pendulum-v1").observe(env_spec("Pendulum-v1").grid(9)))
+    assert actions.shape == (81, 1) and actions.dtype == np.float32 and np.abs(actions).max() <= 2
+    returns = []
+    for seed in range(4):
+        env = make_env("Pendulum-v1")
+        obs, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy_actions(policy, obs[None])[0])
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    assert np.mean(returns) > -400, returns  # a random policy scores about -1200

@@ -110,3 +110,33 @@ def test_redundant_sensors_change_the_dimension_end_to_end(compose_cfg, tmp_path
     grid0, grid1 = float(rows[0]["translator/gt_error_grid"]), float(rows[-1]["translator/gt_error_grid"])
     assert summary["status"] == "finished" and grid1 < 0.5 * grid0, (grid0, grid1)
     assert float(rows[-1]["eval/agreement"]) > float(rows[0]["eval/agreement"])
+
+
+def test_pendulum_runs_with_continuous_actions(compose_cfg, tmp_path):
+    """Pendulum (continuous torque): windows, f's rollouts, evaluation and agreement within tolerance."""
+    cfg = compose_cfg(
+        *FAST,
+        "env=pendulum",
+        "perturbation=permute",
+        "steps=300",
+        "eval_every=150",
+        "adaptation.learning_starts=50",
+    )
+    summary = run(cfg, output_dir=tmp_path / "out")
+    rows = read_metrics(tmp_path / "out" / "metrics.csv")
+    assert summary["status"] == "finished" and [int(r["env_steps"]) for r in rows] == [0, 150, 300]
+    assert all(0 <= float(r["eval/agreement"]) <= 1 for r in rows)
+    assert {"translator/gt_error_cos_theta", "translator/agreement_theta_dot"} <= set(rows[0])
+    assert summary["source_return"] > -400  # the heuristic swings up
+
+
+def test_learned_forward_model_takes_continuous_actions(compose_cfg):
+    """forward_model=learned on Pendulum feeds the torque itself (no one-hot) and predicts o_{t+1}."""
+    cfg = compose_cfg(
+        "env=pendulum", "policy=heuristic", "forward_model.transitions=2000", "forward_model.epochs=3"
+    )
+    from hydra.utils import instantiate
+
+    model = instantiate(cfg.forward_model)(policy=instantiate(cfg.policy), policy_key={"h": 1})
+    out = model(torch.zeros(5, 3), torch.ones(5, 1))
+    assert out.shape == (5, 3) and model.net[0].in_features == 4

@@ -5,6 +5,7 @@ from __future__ import annotations
 import zipfile
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
@@ -90,3 +91,18 @@ def test_spaces_of_another_env(zips):
 def test_heuristic_pushes_with_the_velocity():
     obs = torch.tensor([[-0.5, 0.01], [-0.5, -0.01], [0.2, 0.0]])
     assert MountainCarHeuristic().act(obs).tolist() == [2, 0, 2]
+
+
+def test_a_saved_sac_acts_with_continuous_actions_in_the_env_box(tmp_path):
+    """SB3Policy on a SAC model returns (N, 1) torques equal to SB3's own predict (rescaled to ±2)."""
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", gym.make("Pendulum-v1"), device="cpu", seed=0)
+    model.save(tmp_path / "sac.zip")
+    policy = SB3Policy(tmp_path / "sac.zip", "SAC", env_id="Pendulum-v1")
+    obs = np.random.default_rng(0).uniform([-1, -1, -8], [1, 1, 8], (16, 3)).astype(np.float32)
+    actions = policy.act(torch.as_tensor(obs))
+    assert policy.n_actions == 0 and actions.shape == (16, 1) and actions.dtype == torch.float32
+    expected, _ = policy.model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actions.numpy(), expected, rtol=1e-5, atol=1e-5)
+    assert np.abs(actions.numpy()).max() <= 2

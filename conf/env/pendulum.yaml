@@ -1,0 +1,9 @@
+# Pendulum-v1: continuous torque in [-2, 2]. Use with policy=sac (or policy=heuristic); policy=dqn
+# has no hyperparameters here (env.dqn) and stops with an error naming that key.
+id: Pendulum-v1
+full_state_init: true      # training env resets uniformly over θ ∈ [-π, π], θ̇ ∈ [-8, 8]
+max_episode_steps: null    # null: gymnasium's registered limit (200)
+sac:                       # policy=sac: rl-baselines3-zoo's sac.yml, Pendulum-v1
+  timesteps: 20000
+  hyperparams:
+    learning_rate: 0.001
