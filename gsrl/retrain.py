@@ -30,6 +30,11 @@ class Retrain:
     def __init__(self, env: gym.Env, hyperparams: dict[str, Any], seed: int):
         from stable_baselines3 import DQN
 
+        if not isinstance(env.action_space, gym.spaces.Discrete):
+            raise ConfigError(
+                f"method=retrain is invalid for env.id={env.unwrapped.spec.id!r}: allowed: envs with "
+                "discrete actions (the baseline is a DQN)"
+            )
         params = dict(hyperparams)
         params["policy_kwargs"] = dict(params.get("policy_kwargs") or {})
         try:

@@ -63,4 +63,7 @@ def test_inverse_dynamics_rejects_continuous_actions(compose_cfg, tmp_path):
     from gsrl.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"method=inverse_dynamics is invalid for env.id='Pendulum-v1'"):
-        run(compose_cfg(*FAST, "env=pendulum", "method=inverse_dynamics"), output_dir=tmp_path / "x")
+        run(
+            compose_cfg(*FAST, "env=pendulum", "perturbation=permute", "method=inverse_dynamics"),
+            output_dir=tmp_path / "x",
+        )

@@ -102,3 +102,12 @@ def test_launch_retrain(launch, tmp_path):
     assert [int(r["env_steps"]) for r in read_metrics(out / "metrics.csv")] == [0, 100, 200]
     assert len(list((out / "wandb").glob("offline-run-*"))) == 1 and (out / "dqn.zip").is_file()
     assert "[gsrl] finished" in proc.stdout
+
+
+def test_retrain_rejects_continuous_actions(compose_cfg, tmp_path):
+    """The baseline is a DQN: Pendulum's torques are a one-line error naming the method."""
+    with pytest.raises(ConfigError, match=r"method=retrain is invalid for env.id='Pendulum-v1'"):
+        run(
+            compose_cfg(*FAST, "env=pendulum", "perturbation=permute", "method=retrain"),
+            output_dir=tmp_path / "x",
+        )
