@@ -25,9 +25,10 @@ from gsrl.adaptation import AdaptationSettings, Diverged
 from gsrl.cache import cached_artifact
 from gsrl.config import ConfigError
 from gsrl.dynamics import Transitions, collect_transitions, split_by_episode
+from gsrl.envs import make_env
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy
-from gsrl.translator import Translator
+from gsrl.translator import Translator, translator_for
 
 
 class InverseDynamicsModel(nn.Module):
@@ -218,8 +219,6 @@ class InverseDynamicsRun:
     def __init__(
         self, cfg: Any, policy: Policy, perturbation: Any, build: Callable[..., Any], policy_key: dict
     ):
-        from gsrl.envs import env_spec, make_env
-
         if not policy.n_actions:
             raise ConfigError(
                 f"method=inverse_dynamics is invalid for env.id={cfg.env.id!r}: allowed: envs with discrete "
@@ -230,14 +229,8 @@ class InverseDynamicsRun:
             policy=policy, policy_key=policy_key, cache_dir=cfg.cache_dir
         )
         env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
-        spec = env_spec(cfg.env.id)
-        self.translator = Translator(
-            new_dim=env.observation_space.shape[0],
-            old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),
-            old_high=torch.as_tensor(spec.obs_high, dtype=torch.float32),
-            hidden=settings.hidden,
-            members=1,
-            normalise_input=settings.normalise_input,
+        self.translator = translator_for(
+            cfg.env.id, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
         )
         self.normalise = self.translator.to_normalised
         self.agent = InverseDynamicsAdaptation(

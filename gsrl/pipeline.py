@@ -33,7 +33,7 @@ from gsrl.inverse_dynamics import InverseDynamicsRun
 from gsrl.loggers import MetricsCSV, NullLogger, write_json_atomic
 from gsrl.plots import save_policy_maps
 from gsrl.retrain import Retrain
-from gsrl.translator import Translator
+from gsrl.translator import translator_for
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
 
@@ -114,14 +114,12 @@ class GSRLRun:
         )
         settings: AdaptationSettings = build(cfg.adaptation)
         train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
-        spec = env_spec(cfg.env.id)  # the old observations' scale, finite even where gymnasium's is not
-        self.translator = Translator(
-            new_dim=train_env.observation_space.shape[0],
-            old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),
-            old_high=torch.as_tensor(spec.obs_high, dtype=torch.float32),
-            hidden=settings.hidden,
-            members=settings.population,
-            normalise_input=settings.normalise_input,
+        self.translator = translator_for(
+            cfg.env.id,
+            train_env.observation_space.shape[0],
+            settings.hidden,
+            settings.population,
+            settings.normalise_input,
         )
         self.normalise = self.translator.to_normalised
         self.agent = GSRL(

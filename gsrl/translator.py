@@ -116,3 +116,19 @@ class Translator(nn.Module):
         mu = self.mu
         h = torch.tanh(torch.addmm(mu.b1[member], x, mu.w1[member]))
         return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
+
+
+def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool) -> Translator:
+    """μ and μ⁻¹ for env_id's old observations, in the normalised units of its spec's old box
+    (finite even where gymnasium's own Box is not)."""
+    from gsrl.envs import env_spec
+
+    spec = env_spec(env_id)
+    return Translator(
+        new_dim=new_dim,
+        old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),
+        old_high=torch.as_tensor(spec.obs_high, dtype=torch.float32),
+        hidden=hidden,
+        members=members,
+        normalise_input=normalise_input,
+    )
