@@ -30,6 +30,7 @@ eval:
   agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid
   policy_maps: 4          # policy-map checkpoints besides step 0, evenly spaced evaluations ...
   map_steps: null         # ... or these env steps (also evaluated), e.g. [0,5000,10000] (figure 7)
+  action_tolerance: 0.2   # continuous actions agree when every entry differs by less (Pendulum: 5 % of [-2, 2])
 
 hydra:
   job:

@@ -28,6 +28,7 @@ class EvalConfig:
     agreement_threshold: float = 0.95
     policy_maps: int = 4
     map_steps: list[int] | None = None  # explicit policy-map steps (figure 7's), evaluated as well
+    action_tolerance: float = 0.2
 
 
 @dataclass
@@ -129,6 +130,8 @@ def validate(cfg: DictConfig) -> None:
         None if map_steps is None else list(map_steps),
         f"must be null or env steps in [0, steps={cfg.steps}]",
     )
+    tolerance_ok = _is_number(cfg.eval.action_tolerance) and cfg.eval.action_tolerance > 0
+    _require(tolerance_ok, "eval.action_tolerance", cfg.eval.action_tolerance, "must be a number > 0")
     ad = cfg.adaptation
     _require(ad.population >= 1, "adaptation.population", ad.population, "must be >= 1")
     _require(ad.lr > 0, "adaptation.lr", ad.lr, "must be > 0")

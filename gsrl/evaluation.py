@@ -14,7 +14,7 @@ import torch
 
 from gsrl.envs import EnvSpec, make_env
 from gsrl.perturbations import ObsFn
-from gsrl.policies import Policy, policy_actions
+from gsrl.policies import Policy, env_action, policy_actions
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # observations (N, d) -> actions (N,)
 Actor = Callable[[torch.Tensor], torch.Tensor]  # new observations o⁺ (N, d⁺) -> greedy actions (N,)
@@ -51,7 +51,7 @@ def run_episodes(
         truth.append(np.stack([spec.observe(spec.get_state(envs[i])) for i in live]))
         actions = act(obs[live])
         for i, a in zip(live, actions):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+            obs[i], reward, terminated, truncated, _ = envs[i].step(env_action(a))
             returns[i] += reward
             lengths[i] += 1
             active[i] = not (terminated or truncated)
@@ -78,8 +78,10 @@ class Evaluator:
         seed: int,
         grid: int,
         max_episode_steps: int | None = None,
+        action_tolerance: float = 0.2,
     ):
         self.env_id, self.spec, self.perturbation, self.policy = env_id, spec, perturbation, policy
+        self.action_tolerance = action_tolerance
         self.normalise = normalise
         self.seeds = [seed + i for i in range(episodes)]
         self.max_episode_steps = max_episode_steps
@@ -112,7 +114,7 @@ class Evaluator:
             eps = run_episodes(
                 self.env_id, self.perturbation, act, self.seeds, self.spec, self.max_episode_steps
             )
-        agreement = float((self.grid_actor_actions(act_new) == self.grid_actions).mean())
+        agreement = self.agreement(self.grid_actor_actions(act_new))
         metrics = {
             "eval/return": float(eps.returns.mean()),
             "eval/return_std": float(eps.returns.std()),
@@ -131,16 +133,34 @@ class Evaluator:
             grid_err = self._errors(translate(self.grid_new), self.grid_old)
         metrics["translator/gt_error"] = visited_err.pow(2).mean().sqrt().item()
         metrics["translator/gt_error_grid"] = grid_err.pow(2).mean().sqrt().item()
-        for i, name in enumerate(self._dim_names(visited_err.shape[1])):
+        for i, name in enumerate(self.spec.obs_names):
             metrics[f"translator/gt_error_{name}"] = visited_err[:, i].pow(2).mean().sqrt().item()
+        metrics.update(self.agreement_per_dim(translate))
         return metrics
+
+    @torch.no_grad()
+    def agreement_per_dim(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> dict[str, float]:
+        """Agreement when only old channel i is translated (the others true): which channel's error
+        changes π's actions, e.g. a cart position that the dynamics cannot pin down."""
+        translated = translate(self.grid_new)
+        truth = torch.as_tensor(self.grid_old)
+        out = {}
+        for i, name in enumerate(self.spec.obs_names):
+            mixed = truth.clone()
+            mixed[:, i] = translated[:, i]
+            out[f"translator/agreement_{name}"] = self.agreement(self.policy.act(mixed).numpy())
+        return out
+
+    def agreement(self, actions: np.ndarray) -> float:
+        """Fraction of grid states where ``actions`` match π(g(s)): equal indices, or continuous
+        actions within ``action_tolerance`` in every entry."""
+        if self.policy.n_actions:
+            return float((actions == self.grid_actions).mean())
+        gap = np.abs(actions - self.grid_actions).reshape(len(actions), -1).max(1)
+        return float((gap < self.action_tolerance).mean())
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalise(translated) - self.normalise(torch.as_tensor(truth))
-
-    def _dim_names(self, dim: int) -> list[str]:
-        names = self.spec.state_names
-        return list(names) if len(names) == dim else [f"dim{i}" for i in range(dim)]
 
     def recovered(self, metrics: dict[str, float], tolerance: float, threshold: float) -> bool:
         """Within ``tolerance`` of the source return and agreeing on ≥ ``threshold`` of the grid."""

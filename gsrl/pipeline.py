@@ -1,7 +1,8 @@
 """Build the whole experiment from a config and run it: ``run(cfg) -> summary dict``.
 
 ``method=gsrl`` (the default) adapts the source policy through a translator; ``method=retrain``
-trains a new DQN on the perturbed env instead. Both share the evaluation schedule, the metrics, the
+trains a new DQN on the perturbed env instead; ``method=inverse_dynamics`` trains the translator
+through an inverse dynamics model (appendix B). Both share the evaluation schedule, the metrics, the
 outputs and the logging below, so their runs compare on one chart.
 """
 
@@ -37,10 +38,11 @@ from gsrl.config import ConfigError, validate
 from gsrl.dynamics import collect_transitions, forward_model_errors
 from gsrl.envs import env_spec, make_env
 from gsrl.evaluation import Actor, Evaluator
+from gsrl.inverse_dynamics import InverseDynamicsRun
 from gsrl.loggers import MetricsCSV, NullLogger, write_json_atomic
 from gsrl.plots import save_policy_maps
 from gsrl.retrain import Retrain
-from gsrl.translator import Translator
+from gsrl.translator import translator_for
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
 RECOVERY_KEYS = ("steps_to_recovery", "episodes_to_recovery", "steps_to_return")  # set once, by evaluate()
@@ -101,11 +103,12 @@ def checkpoint_steps(steps: int, eval_every: int, maps: int, explicit: list[int]
     return {int(evals[np.abs(evals - w).argmin()]) for w in wanted}
 
 
-METHODS = ("gsrl", "retrain")
+METHODS = ("gsrl", "retrain", "inverse_dynamics")
 
 
 def method_name(cfg: DictConfig) -> str:
-    """``method.name``, checked: ``gsrl`` (the default) or ``retrain`` (the paper's baseline)."""
+    """``method.name``, checked: ``gsrl`` (the default), ``retrain`` (the paper's baseline) or
+    ``inverse_dynamics`` (the paper's appendix B)."""
     name = cfg.method.name if cfg.get("method") is not None else "gsrl"
     if name not in METHODS:
         raise ConfigError(f"method.name={name!r} is invalid: allowed: {METHODS}")
@@ -128,16 +131,12 @@ class GSRLRun:
         )
         settings: AdaptationSettings = build(cfg.adaptation)
         train_env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
-        old_space = make_env(cfg.env.id).observation_space
-        if not (np.isfinite(old_space.low).all() and np.isfinite(old_space.high).all()):
-            raise ConfigError(f"env.id={cfg.env.id!r} has unbounded old observations; not supported")
-        self.translator = Translator(
-            new_dim=train_env.observation_space.shape[0],
-            old_low=torch.as_tensor(old_space.low, dtype=torch.float32),
-            old_high=torch.as_tensor(old_space.high, dtype=torch.float32),
-            hidden=settings.hidden,
-            members=settings.population,
-            normalise_input=settings.normalise_input,
+        self.translator = translator_for(
+            cfg.env.id,
+            train_env.observation_space.shape[0],
+            settings.hidden,
+            settings.population,
+            settings.normalise_input,
         )
         self.normalise = self.translator.to_normalised
         self.agent = GSRL(
@@ -233,7 +232,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     spec = env_spec(cfg.env.id)
     perturbation = build(cfg.perturbation)
     policy = build_policy(cfg)
-    runner = GSRLRun(cfg, policy, perturbation) if method == "gsrl" else build_retrain(cfg, perturbation)
+    if method == "gsrl":
+        runner = GSRLRun(cfg, policy, perturbation)
+    elif method == "inverse_dynamics":
+        runner = InverseDynamicsRun(cfg, policy, perturbation, build, policy_cache_key(cfg))
+    else:
+        runner = build_retrain(cfg, perturbation)
     evaluator = Evaluator(
         cfg.env.id,
         spec,
@@ -244,6 +248,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         cfg.eval.seed,
         cfg.eval.grid,
         cfg.env.max_episode_steps,
+        cfg.eval.action_tolerance,
     )
     diagnostics = runner.diagnostics()
 
@@ -314,10 +319,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
         if steps in map_steps:
             maps.append((f"after {steps} steps", evaluator.grid_actor_actions(actor)))
             image = save_policy_maps(
-                out / f"policy_map_{steps:07d}.png",
-                evaluator.grid_states,
-                [maps[0], maps[-1]],
-                spec.state_names,
+                out / f"policy_map_{steps:07d}.png", spec, evaluator.grid_states, [maps[0], maps[-1]]
             )
             logger.log_image("eval/policy_map", image, step=steps)
         last = row
@@ -372,7 +374,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
                 states=evaluator.grid_states,
                 **{title: a for title, a in maps},
             )
-            save_policy_maps(out / "policy_maps.png", evaluator.grid_states, maps, spec.state_names)
+            save_policy_maps(out / "policy_maps.png", spec, evaluator.grid_states, maps)
         write_json_atomic(out / "summary.json", summary)
         if status != "failed":  # the outcome is on disk: a resume returns it, the checkpoint is spent
             (out / CHECKPOINT).unlink(missing_ok=True)

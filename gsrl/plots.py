@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gsrl.envs import EnvSpec  # noqa: E402
+
 ACTION_STYLE = {
     0: ("o", "tab:blue", "left"),
     1: ("s", "tab:green", "no-op"),
@@ -20,8 +22,11 @@ ACTION_STYLE = {
 def policy_map(
     ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tuple[str, ...], title: str
 ) -> None:
-    """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right."""
-    for action in np.unique(actions):
+    """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right;
+    continuous actions (N, A) as the colour of their first entry."""
+    if actions.ndim == 2:
+        ax.scatter(states[:, 0], states[:, 1], s=8, c=actions[:, 0], cmap="coolwarm", marker="s")
+    for action in np.unique(actions) if actions.ndim == 1 else []:
         marker, colour, label = ACTION_STYLE.get(int(action), ("+", "grey", f"action {action}"))
         pick = actions == action
         ax.scatter(states[pick, 0], states[pick, 1], s=8, marker=marker, c=colour, label=label)
@@ -32,19 +37,27 @@ def policy_map(
 
 def save_policy_maps(
     path: Path,
+    spec: EnvSpec,
     states: np.ndarray,
     maps: list[tuple[str, np.ndarray]],
-    names: tuple[str, ...],
     title: str | None = None,
 ) -> Path:
-    """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG."""
+    """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG.
+
+    The maps span the spec's two ``map_dims``; in more than two state dims they show the grid's
+    slice with the other dims at the centre of the state box.
+    """
+    on_slice = spec.map_slice(states)
+    xy = states[on_slice][:, list(spec.map_dims)]
+    names = tuple(spec.state_names[i] for i in spec.map_dims)
     fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4 + 0.3 * bool(title)), squeeze=False)
     for ax, (map_title, actions) in zip(axes[0], maps):
-        policy_map(ax, states, actions, names, map_title)
+        policy_map(ax, xy, actions[on_slice], names, map_title)
     if title:
         fig.suptitle(title)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
+    if labels:
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -145,8 +145,8 @@ def plot_policy_maps(label: str, jobs: list[Job], path: Path) -> Path | None:
     with np.load(job.dir / "policy_maps.npz") as data:
         maps = [(title, data[title]) for title in data.files if title != "states"]
         states = data["states"]
-    names = env_spec(job.summary["config"]["env"]["id"]).state_names
-    return save_policy_maps(path, states, maps, names, title=f"{label}, seed {job.seed}")
+    spec = env_spec(job.summary["config"]["env"]["id"])
+    return save_policy_maps(path, spec, states, maps, title=f"{label}, seed {job.seed}")
 
 
 def statistics(jobs: list[Job]) -> dict[str, Any]:

@@ -1,0 +1,160 @@
+"""True-dynamics forward models (``forward_model=oracle``): gymnasium's equations, batched in torch.
+
+Each oracle maps old observations and actions to the next old observation, f(o_t, a_t) = o_{t+1},
+with exactly the integrator gymnasium uses (MountainCar's update, CartPole's Euler step, Acrobot's
+single RK4 step of dt = 0.2), so that targets differ from the env only by float rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+
+class MountainCarOracle:
+    """MountainCar-v0's true dynamics, written from gymnasium's equations, batched in torch."""
+
+    force, gravity, max_speed = 0.001, 0.0025, 0.07
+    min_position, max_position = -1.2, 0.6
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        position, velocity = obs[..., 0], obs[..., 1]
+        velocity = velocity + (action.to(obs.dtype) - 1) * self.force
+        velocity = velocity - self.gravity * torch.cos(3 * position)
+        velocity = velocity.clamp(-self.max_speed, self.max_speed)
+        position = (position + velocity).clamp(self.min_position, self.max_position)
+        velocity = torch.where((position <= self.min_position) & (velocity < 0), 0.0, velocity)
+        return torch.stack([position, velocity], dim=-1)
+
+    def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The same equations for λ steps in numpy: ~10x fewer microseconds per tiny op than torch."""
+        position = start[:, 0].numpy().astype(np.float64)
+        velocity = start[:, 1].numpy().astype(np.float64)
+        push = (actions.numpy() - 1) * self.force
+        out = np.empty((*actions.shape, 2), dtype=np.float64)
+        for k in range(actions.shape[1]):
+            velocity = velocity + push[:, k] - self.gravity * np.cos(3 * position)
+            np.clip(velocity, -self.max_speed, self.max_speed, out=velocity)
+            position = np.clip(position + velocity, self.min_position, self.max_position)
+            velocity[(position <= self.min_position) & (velocity < 0)] = 0.0
+            out[:, k, 0], out[:, k, 1] = position, velocity
+        return torch.from_numpy(out).to(start.dtype)
+
+
+class NumpyOracle:
+    """Torch in and out, numpy float64 inside: these tiny element-wise ops cost ~5x less in numpy."""
+
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        out = self.step(obs.detach().numpy().astype(np.float64), action.numpy())
+        return torch.from_numpy(out).to(obs.dtype)
+
+    def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """λ steps from ``start`` (B, d) through ``actions`` (B, λ): (B, λ, d)."""
+        obs, acts = start.numpy().astype(np.float64), actions.numpy()
+        out = np.empty((*acts.shape[:2], obs.shape[-1]))
+        for k in range(acts.shape[1]):
+            obs = out[:, k] = self.step(obs, acts[:, k])
+        return torch.from_numpy(out).to(start.dtype)
+
+
+class CartPoleOracle(NumpyOracle):
+    """CartPole-v1's dynamics: gymnasium's Euler step (τ = 0.02) of the cart-pole equations."""
+
+    gravity, masscart, masspole, length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
+
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        x, x_dot, theta, theta_dot = np.moveaxis(obs, -1, 0)
+        total_mass = self.masspole + self.masscart
+        polemass_length = self.masspole * self.length
+        force = np.where(action == 1, self.force_mag, -self.force_mag)
+        cos, sin = np.cos(theta), np.sin(theta)
+        temp = (force + polemass_length * theta_dot**2 * sin) / total_mass
+        theta_acc = (self.gravity * sin - cos * temp) / (
+            self.length * (4.0 / 3.0 - self.masspole * cos**2 / total_mass)
+        )
+        x_acc = temp - polemass_length * theta_acc * cos / total_mass
+        return np.stack(
+            [
+                x + self.tau * x_dot,
+                x_dot + self.tau * x_acc,
+                theta + self.tau * theta_dot,
+                theta_dot + self.tau * theta_acc,
+            ],
+            axis=-1,
+        )
+
+
+class AcrobotOracle(NumpyOracle):
+    """Acrobot-v1's dynamics ("book" equations): one RK4 step of dt = 0.2, velocities clipped.
+
+    The old observation (cos θ1, sin θ1, cos θ2, sin θ2, θ̇1, θ̇2) determines the state, and the
+    next observation only needs cos/sin of the angles, so angle wrapping never matters.
+    """
+
+    dt, m1, m2, l1, lc1, lc2, moi, g = 0.2, 1.0, 1.0, 1.0, 0.5, 0.5, 1.0, 9.8
+    max_vel_1, max_vel_2 = 4 * math.pi, 9 * math.pi
+    torques = np.array([-1.0, 0.0, 1.0])
+
+    def _derivs(self, s: np.ndarray, torque: np.ndarray) -> np.ndarray:
+        m1, m2, l1, lc1, lc2, g = self.m1, self.m2, self.l1, self.lc1, self.lc2, self.g
+        t1, t2, dt1, dt2 = np.moveaxis(s, -1, 0)
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * np.cos(t2)) + 2 * self.moi
+        d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(t2)) + self.moi
+        phi2 = m2 * lc2 * g * np.cos(t1 + t2 - math.pi / 2.0)
+        phi1 = (
+            -m2 * l1 * lc2 * dt2**2 * np.sin(t2)
+            - 2 * m2 * l1 * lc2 * dt2 * dt1 * np.sin(t2)
+            + (m1 * lc1 + m2 * l1) * g * np.cos(t1 - math.pi / 2)
+            + phi2
+        )
+        ddt2 = (torque + d2 / d1 * phi1 - m2 * l1 * lc2 * dt1**2 * np.sin(t2) - phi2) / (
+            m2 * lc2**2 + self.moi - d2**2 / d1
+        )
+        ddt1 = -(d2 * ddt2 + phi1) / d1
+        return np.stack([dt1, dt2, ddt1, ddt2], axis=-1)
+
+    def step_state(self, s: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """One env step on states (θ1, θ2, θ̇1, θ̇2), angles unwrapped."""
+        torque = self.torques[np.asarray(action, dtype=np.int64)]
+        h = self.dt
+        k1 = self._derivs(s, torque)
+        k2 = self._derivs(s + h / 2 * k1, torque)
+        k3 = self._derivs(s + h / 2 * k2, torque)
+        k4 = self._derivs(s + h * k3, torque)
+        ns = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        limits = np.array([np.inf, np.inf, self.max_vel_1, self.max_vel_2])
+        return np.clip(ns, -limits, limits)
+
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        t1 = np.arctan2(obs[..., 1], obs[..., 0])
+        t2 = np.arctan2(obs[..., 3], obs[..., 2])
+        ns = self.step_state(np.stack([t1, t2, obs[..., 4], obs[..., 5]], axis=-1), action)
+        n1, n2 = ns[..., 0], ns[..., 1]
+        return np.stack([np.cos(n1), np.sin(n1), np.cos(n2), np.sin(n2), ns[..., 2], ns[..., 3]], axis=-1)
+
+
+class PendulumOracle(NumpyOracle):
+    """Pendulum-v1's dynamics: torque clipped to ±2, semi-implicit Euler step (dt = 0.05), θ̇ clipped to ±8."""
+
+    g, m, length, dt, max_speed, max_torque = 10.0, 1.0, 1.0, 0.05, 8.0, 2.0
+
+    def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        theta, speed = np.arctan2(obs[..., 1], obs[..., 0]), obs[..., 2]
+        u = np.clip(np.asarray(action, dtype=np.float64)[..., 0], -self.max_torque, self.max_torque)
+        accel = 3 * self.g / (2 * self.length) * np.sin(theta) + 3.0 / (self.m * self.length**2) * u
+        speed = np.clip(speed + accel * self.dt, -self.max_speed, self.max_speed)
+        theta = theta + speed * self.dt
+        return np.stack([np.cos(theta), np.sin(theta), speed], axis=-1)
+
+
+ORACLES = {
+    "Pendulum-v1": PendulumOracle,
+    "MountainCar-v0": MountainCarOracle,
+    "CartPole-v1": CartPoleOracle,
+    "Acrobot-v1": AcrobotOracle,
+}
