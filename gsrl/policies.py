@@ -145,6 +145,13 @@ class SB3Policy:
         return torch.maximum(torch.minimum(actions.reshape(len(obs), -1), high), low)
 
 
+def quiet_logger():
+    """SB3's logger without outputs: its default makes an empty /tmp/SB3-<time> dir per ``learn()``."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
+
+
 def train_sb3(env_id: str, algo: str, seed: int, timesteps: int, hyperparams: dict[str, Any], path: Path):
     """Train an SB3 model on the *original* encoding (rl-baselines3-zoo hyperparameters)."""
     env = gym.make(env_id)
@@ -152,6 +159,7 @@ def train_sb3(env_id: str, algo: str, seed: int, timesteps: int, hyperparams: di
     params = dict(hyperparams)
     params["policy_kwargs"] = dict(params.get("policy_kwargs") or {})
     model = sb3_algorithm(algo)("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
+    model.set_logger(quiet_logger())
     model.learn(total_timesteps=timesteps, progress_bar=True)
     model.save(path)
     env.close()

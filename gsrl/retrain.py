@@ -18,6 +18,7 @@ import torch
 
 from gsrl.config import ConfigError
 from gsrl.evaluation import Actor, Evaluator
+from gsrl.policies import quiet_logger
 
 
 class Retrain:
@@ -41,6 +42,7 @@ class Retrain:
             self.model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
         except TypeError as exc:  # an unknown or misspelt hyperparameter
             raise ConfigError(f"method.hyperparams={hyperparams!r} is invalid: {exc}") from None
+        self.model.set_logger(quiet_logger())
         self.env_steps = self.episodes = 0
 
     @torch.no_grad()

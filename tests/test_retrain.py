@@ -114,3 +114,16 @@ def test_retrain_rejects_continuous_actions(compose_cfg, tmp_path):
             compose_cfg(*FAST, "env=pendulum", "perturbation=permute", "method=retrain"),
             output_dir=tmp_path / "x",
         )
+
+
+def test_training_leaves_no_sb3_log_dirs_in_the_temp_dir(tmp_path, monkeypatch):
+    """SB3's default logger makes an empty tempdir/SB3-<time> per learn(); ours writes nowhere."""
+    import tempfile
+
+    from gsrl.envs import make_env
+    from gsrl.retrain import Retrain
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    hyperparams = {"learning_starts": 10, "buffer_size": 100, "batch_size": 8}
+    Retrain(make_env("MountainCar-v0"), hyperparams, seed=0).train(20, lambda: None)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith("SB3-")] == []
