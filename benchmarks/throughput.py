@@ -1,0 +1,65 @@
+"""Adaptation-loop throughput (env steps/s, no evaluation) of a few variants, measured in one process.
+
+    python benchmarks/throughput.py                      # heuristic π + oracle
+    python benchmarks/throughput.py policy=dqn forward_model=learned
+
+Each variant is built from the same config (plus its overrides), warmed up for 300 steps, then timed
+in three interleaved rounds of 1,500 steps; the best round is printed, so the ratios between the
+variants are measured under the same load.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import torch
+
+from gsrl.adaptation import GSRL
+from gsrl.bench import compose
+from gsrl.pipeline import GSRLRun, build, build_policy
+
+VARIANTS: dict[str, tuple[list[str], bool]] = {
+    "PyTorch's default (foreach) Adam": ([], False),
+    "fused Adam (the default)": ([], True),
+    "fused Adam, train_freq=4 batch_size=256": (
+        ["adaptation.train_freq=4", "adaptation.batch_size=256"],
+        True,
+    ),
+}
+
+
+def warmed_loop(overrides: list[str], fused: bool) -> GSRL:
+    """An adaptation loop past learning_starts, optionally with the unfused Adam for comparison."""
+    cfg = compose(["logger=none", *overrides])
+    agent = GSRLRun(cfg, build_policy(cfg), build(cfg.perturbation)).agent
+    if not fused:
+        agent.optimiser = torch.optim.Adam(agent.translator.parameters(), lr=agent.s.lr)
+    for _ in range(300):
+        agent.step()
+    return agent
+
+
+def steps_per_second(agent: GSRL, steps: int = 1500) -> float:
+    """Env steps per second of the loop alone (no evaluation)."""
+    started = time.perf_counter()
+    for _ in range(steps):
+        agent.step()
+    return steps / (time.perf_counter() - started)
+
+
+def main(overrides: list[str]) -> None:
+    torch.set_num_threads(1)
+    base = overrides or ["policy=heuristic", "forward_model=oracle"]
+    loops = {name: warmed_loop(base + extra, fused) for name, (extra, fused) in VARIANTS.items()}
+    rates: dict[str, list[float]] = {name: [] for name in loops}
+    for _ in range(3):
+        for name, agent in loops.items():
+            rates[name].append(steps_per_second(agent))
+    print(f"loop throughput, {' '.join(base)}, one thread:")
+    for name, r in rates.items():
+        print(f"  {name}: {max(r):.0f} env steps/s")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
