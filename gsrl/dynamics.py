@@ -254,6 +254,19 @@ def learned(
 
     path = cached_artifact(cache_dir, "forward_model", key, "model.pt", build)
     blob = torch.load(path, weights_only=True)
-    model = LearnedForwardModel(blob["obs_dim"], policy.n_actions, hidden, layers, blob.get("action_dim", 0))
-    model.load_state_dict(blob["state_dict"])
+    env = make_env(env_id)
+    want = (env.observation_space.shape[0], 0 if policy.n_actions else int(np.prod(env.action_space.shape)))
+    found = (blob["obs_dim"], blob.get("action_dim", 0))
+    model = LearnedForwardModel(want[0], policy.n_actions, hidden, layers, want[1])
+    try:
+        if found != want:
+            raise RuntimeError(f"(observation, action) dims {found}, the env has {want}")
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError as exc:
+        from gsrl.config import ConfigError
+
+        raise ConfigError(
+            f"cache_dir={cache_dir!r} holds a forward model that does not fit env.id={env_id!r} "
+            f"({str(exc).splitlines()[0]}): delete {path.parent} to rebuild it"
+        ) from None
     return model.eval().requires_grad_(False)

@@ -9,6 +9,7 @@ import torch
 
 from gsrl.config import ConfigError
 from gsrl.dynamics import (
+    LearnedForwardModel,
     MountainCarOracle,
     Transitions,
     collect_transitions,
@@ -205,3 +206,23 @@ def test_rollout_to_stops_each_row_at_its_own_horizon(model):
     steps = torch.randint(1, 9, (64,), generator=gen)
     want = rollout(MountainCarOracle(), start, actions)[torch.arange(64), steps - 1]
     torch.testing.assert_close(rollout_to(model, start, actions, steps), want)
+
+
+@pytest.mark.parametrize("tamper", ["obs_dim", "weights"])
+def test_a_cached_forward_model_that_does_not_fit_the_env_is_a_one_line_error(tmp_path, tamper):
+    """A cache entry of another env (or with other weights' shapes) is rejected, naming cache_dir."""
+    policy = MountainCarHeuristic()
+    kwargs = dict(policy_key={"_target_": "heuristic"}, cache_dir=str(tmp_path), transitions=400)
+    kwargs |= dict(hidden=16, layers=1, epochs=1)
+    learned(ENV, policy, **kwargs)
+    (entry,) = (tmp_path / "forward_model").glob("*/model.pt")
+    blob = torch.load(entry, weights_only=True)
+    if tamper == "obs_dim":
+        blob["obs_dim"] = 4
+    else:
+        blob["state_dict"] = LearnedForwardModel(2, 3, hidden=8, layers=1).state_dict()
+    torch.save(blob, entry)
+    with pytest.raises(ConfigError) as err:
+        learned(ENV, policy, **kwargs)
+    message = str(err.value)
+    assert "\n" not in message and "cache_dir=" in message and str(entry.parent) in message
