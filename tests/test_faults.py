@@ -177,7 +177,8 @@ for n in range(10**6):
 
 
 def test_kill_mid_write_leaves_the_previous_checkpoint(tmp_path):
-    """SIGKILL while a 16 MB checkpoint is being written: the file on disk is a complete older one."""
+    """SIGKILL while a 16 MB checkpoint is being written or synced (its temporary file is left behind,
+    partial or whole, depending on where the kill lands): the file on disk is a complete older one."""
     path = tmp_path / CHECKPOINT
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     for attempt in range(20):  # until the kill lands mid-write (its temporary file is left behind)
@@ -192,7 +193,7 @@ def test_kill_mid_write_leaves_the_previous_checkpoint(tmp_path):
         state = load(path)
         assert torch.equal(state["payload"], torch.full((4_000_000,), float(state["n"])))
         if tmp:
-            assert tmp[0].stat().st_size < path.stat().st_size
+            assert tmp[0].stat().st_size <= path.stat().st_size  # never more than one whole checkpoint
             return
     pytest.fail("no kill landed mid-write in 20 attempts")
 
