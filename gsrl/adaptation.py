@@ -183,8 +183,8 @@ class GSRL:
     def act(self, obs: np.ndarray) -> int | np.ndarray:
         """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy; a random action may be held a while.
 
-        Held actions move the state off the closed loop's own flow, which is what tells a true μ from
-        one shifted in time along that flow (both are nearly consistent under greedy actions)."""
+        Held actions push the state further off the closed loop's own flow, along which a μ shifted in
+        time is nearly as consistent as the true one (on MountainCar it did not help: README)."""
         if self.explore_left > 0:
             self.explore_left -= 1
             return self.explore_action
