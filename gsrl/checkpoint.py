@@ -72,6 +72,10 @@ def env_state(env: gym.Env, spec: EnvSpec) -> dict[str, Any]:
         "np_random": base.np_random.bit_generator.state,
         "action_space": env.action_space.np_random.bit_generator.state,
         "elapsed_steps": [getattr(layer, "_elapsed_steps", None) for layer in _layers(env)],
+        "noise_rng": [  # sensor noise of perturbation wrappers: its own stream, not the env's
+            layer.noise_rng.bit_generator.state if hasattr(layer, "noise_rng") else None
+            for layer in _layers(env)
+        ],
     }
 
 
@@ -80,9 +84,11 @@ def load_env_state(env: gym.Env, spec: EnvSpec, state: dict[str, Any]) -> None:
     spec.set_state(env, state["state"])
     env.unwrapped.np_random.bit_generator.state = state["np_random"]
     env.action_space.np_random.bit_generator.state = state["action_space"]
-    for layer, steps in zip(_layers(env), state["elapsed_steps"], strict=True):
+    for layer, steps, noise in zip(_layers(env), state["elapsed_steps"], state["noise_rng"], strict=True):
         if steps is not None:
             layer._elapsed_steps = steps
+        if noise is not None:
+            layer.noise_rng.bit_generator.state = noise
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import REPO, TESTS, isolated_env
@@ -111,6 +112,27 @@ def test_loop_continues_from_its_state_dict_exactly(settings):
         assert torch.equal(resumed.target_mu.state_dict()[key], value), key
     assert (resumed.buffer.future == original.buffer.future).all()
     assert original.buffer.size == resumed.buffer.size
+
+
+def test_env_state_restores_the_sensor_noise_stream():
+    """A noisy sensor's RNG is part of the env state: after a restore, the same actions give the
+    same noisy observations as the original env's continuation."""
+    from gsrl.envs import make_env
+    from gsrl.perturbations import Noise
+
+    def noisy_env():
+        return make_env("MountainCar-v0", Noise(std=0.05, env_id="MountainCar-v0"), True, 200)
+
+    original = noisy_env()
+    original.reset(seed=0)
+    for _ in range(30):
+        original.step(1)
+    snapshot = env_state(original, SPEC)
+    resumed = noisy_env()
+    resumed.reset(seed=5)  # another seed: the noise stream must come from the snapshot
+    load_env_state(resumed, SPEC, snapshot)
+    for a in [0, 2, 1, 2, 0, 1, 1, 2]:
+        np.testing.assert_array_equal(resumed.step(a)[0], original.step(a)[0])
 
 
 def test_killed_job_resumes_to_the_same_numbers(launch, tmp_path):
