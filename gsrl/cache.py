@@ -14,7 +14,8 @@ import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,23 @@ def writable_dir(path: str | Path, key: str) -> Path:
     return path
 
 
+@contextmanager
+def preserved_rngs() -> Iterator[None]:
+    """Builders seed the global RNGs (SB3, forward-model training): restore them afterwards."""
+    import random
+
+    import numpy as np
+    import torch
+
+    states = random.getstate(), np.random.get_state(), torch.get_rng_state()
+    try:
+        yield
+    finally:
+        random.setstate(states[0])
+        np.random.set_state(states[1])
+        torch.set_rng_state(states[2])
+
+
 def cached_artifact(
     cache_dir: str | Path,
     kind: str,
@@ -66,7 +84,8 @@ def cached_artifact(
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{digest}-", dir=root))
         log.info("cache: building %s/%s in %s", kind, digest, tmp.name)
         try:
-            build(tmp / filename)
+            with preserved_rngs():  # a run's numbers must not depend on whether the cache was warm
+                build(tmp / filename)
             (tmp / "key.json").write_text(json.dumps(key, indent=2, sort_keys=True, default=str))
             os.replace(tmp, final)
         finally:

@@ -123,3 +123,23 @@ def test_unwritable_dirs_stop_a_run_before_any_work(compose_cfg, tmp_path, key):
     message = str(info.value)
     assert message.startswith(f"{key}='{bad}'") and "not writable" in message and "\n" not in message
     assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_a_build_leaves_the_global_rngs_as_a_cache_hit_does(tmp_path):
+    """Builders reseed torch/numpy/random (SB3, forward-model training); the caller's streams go on
+    as if the artifact had been cached already, so a cold cache changes no run's numbers."""
+    import random
+
+    import numpy as np
+    import torch
+
+    def reseeding_build(path):
+        torch.manual_seed(123), np.random.seed(123), random.seed(123)
+        path.write_text("built")
+
+    draws = []
+    for _ in ("cold", "warm"):
+        torch.manual_seed(0), np.random.seed(0), random.seed(0)
+        cached_artifact(str(tmp_path), "thing", {"a": 1}, "x.txt", reseeding_build)
+        draws.append((torch.rand(3).tolist(), np.random.rand(3).tolist(), random.random()))
+    assert draws[0] == draws[1]
