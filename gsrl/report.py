@@ -89,8 +89,12 @@ def read_job(path: Path, rows: bool = True) -> Job:
 
 
 def configurations(jobs: list[Job]) -> dict[str, list[Job]]:
-    """Jobs grouped by their overrides minus ``seed``, labelled by the overrides that differ."""
-    keys = [[o for o in j.overrides if o.split("=")[0].lstrip("+~") != "seed"] for j in jobs]
+    """Jobs grouped by their overrides minus ``seed`` and the keys that change no number (those a
+    resumed job may change), labelled by the overrides that differ."""
+    from gsrl.checkpoint import RESUMABLE_CHANGES
+
+    ignored = lambda o: o.split("=")[0].lstrip("+~").split(".")[0] in ("seed", *RESUMABLE_CHANGES)  # noqa: E731
+    keys = [[o for o in j.overrides if not ignored(o)] for j in jobs]
     common = set.intersection(*(set(k) for k in keys)) if keys else set()
     groups: dict[str, list[Job]] = {}
     for job, key in zip(jobs, keys):

@@ -317,3 +317,22 @@ def test_statistics_median_and_iqr_over_the_seeds_that_recovered(tmp_path):
     assert stats["final_return"] == pytest.approx((np.mean([-120, -150, -200]), np.std([-120, -150, -200])))
     row = table_rows(markdown_table({"lookahead=10": stats}))["lookahead=10"]
     assert row[:3] == ["4 (1 failed)", "1/4", "2000 (1500–2500), 2 seeds"]
+
+
+def test_report_groups_jobs_by_the_overrides_that_change_numbers():
+    """seed, resume, threads, checkpoint_every, cache_dir and logger.* do not make a configuration."""
+    from gsrl.report import Job, configurations
+
+    def job(seed: int, *overrides: str) -> Job:
+        return Job(Path(f"/sweep/{seed}"), [*overrides, f"seed={seed}"], {"config": {"seed": seed}})
+
+    jobs = [
+        job(0, "lookahead=3"),
+        job(1, "lookahead=3", "resume=true", "threads=2", "checkpoint_every=0", "logger.mode=disabled"),
+        job(0, "lookahead=10", "cache_dir=/elsewhere"),
+    ]
+    groups = configurations(jobs)
+    assert {label: [j.seed for j in group] for label, group in groups.items()} == {
+        "lookahead=3": [0, 1],
+        "lookahead=10": [0],
+    }
