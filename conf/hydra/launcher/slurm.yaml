@@ -11,7 +11,8 @@ nodes: 1
 tasks_per_node: 1
 partition: null        # the cluster's default partition
 array_parallelism: 64  # jobs of the sweep running at once
-# Preempted jobs are requeued by submitit and rerun from the start, into the same output dir (a run
-# is seeded, so the rerun is the same run); timeouts are not retried: raise timeout_min instead.
+# Preempted jobs are requeued by submitit and run again in the same output dir: from the start (a run
+# is seeded, so it is the same run) or, with resume=true and a fixed hydra.sweep.dir, from their last
+# checkpoint (README, "Faults, resume and determinism"); timeouts are not retried: raise timeout_min.
 max_num_timeout: 0
 signal_delay_s: 120
