@@ -37,4 +37,4 @@ hydra:
     chdir: false
     config:
       override_dirname:   # a job's W&B run name: its overrides, minus keys that do not change results
-        exclude_keys: [cache_dir, threads, logger.mode, resume]
+        exclude_keys: [cache_dir, threads, logger.mode, resume, checkpoint_every]

@@ -258,15 +258,22 @@ def learned(
     want = (env.observation_space.shape[0], 0 if policy.n_actions else int(np.prod(env.action_space.shape)))
     found = (blob["obs_dim"], blob.get("action_dim", 0))
     model = LearnedForwardModel(want[0], policy.n_actions, hidden, layers, want[1])
+    load_cached_weights(model, blob["state_dict"], found, want, path, cache_dir, env_id)
+    return model.eval().requires_grad_(False)
+
+
+def load_cached_weights(
+    model: nn.Module, state_dict: dict, found: tuple, want: tuple, path: Path, cache_dir: str, env_id: str
+) -> None:
+    """Load a cached model's weights, or say in one line that the cache entry does not fit the env."""
     try:
         if found != want:
-            raise RuntimeError(f"(observation, action) dims {found}, the env has {want}")
-        model.load_state_dict(blob["state_dict"])
+            raise RuntimeError(f"dims {found}, the env has {want}")
+        model.load_state_dict(state_dict)
     except RuntimeError as exc:
         from gsrl.config import ConfigError
 
         raise ConfigError(
-            f"cache_dir={cache_dir!r} holds a forward model that does not fit env.id={env_id!r} "
+            f"cache_dir={cache_dir!r} holds a {path.parent.parent.name} that does not fit env.id={env_id!r} "
             f"({str(exc).splitlines()[0]}): delete {path.parent} to rebuild it"
         ) from None
-    return model.eval().requires_grad_(False)

@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from gsrl.adaptation import AdaptationSettings, Diverged
 from gsrl.cache import cached_artifact
 from gsrl.config import ConfigError
-from gsrl.dynamics import Transitions, collect_transitions, split_by_episode
+from gsrl.dynamics import Transitions, collect_transitions, load_cached_weights, split_by_episode
 from gsrl.envs import make_env
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy
@@ -123,8 +123,9 @@ def learned_inverse_model(
 
     path = cached_artifact(cache_dir, "inverse_model", key, "model.pt", build)
     blob = torch.load(path, weights_only=True)
-    model = InverseDynamicsModel(blob["obs_dim"], policy.n_actions, hidden, layers)
-    model.load_state_dict(blob["state_dict"])
+    want = (make_env(env_id).observation_space.shape[0],)
+    model = InverseDynamicsModel(want[0], policy.n_actions, hidden, layers)
+    load_cached_weights(model, blob["state_dict"], (blob["obs_dim"],), want, path, cache_dir, env_id)
     return model.eval().requires_grad_(False), float(blob["accuracy"])
 
 

@@ -36,6 +36,21 @@ def test_inverse_model_is_cached_per_configuration(tmp_path):
     )
 
 
+def test_a_cached_inverse_model_of_another_env_is_a_one_line_error(tmp_path):
+    """A cache entry whose observation dim does not fit the env is rejected, naming cache_dir."""
+    from gsrl.config import ConfigError
+
+    kwargs = dict(transitions=1500, epochs=1, hidden=16, layers=1, cache_dir=str(tmp_path))
+    learned_inverse_model("MountainCar-v0", MountainCarHeuristic(), {"h": 1}, **kwargs)
+    (entry,) = tmp_path.glob("inverse_model/*/model.pt")
+    blob = torch.load(entry, weights_only=True)
+    torch.save({**blob, "obs_dim": 4}, entry)
+    with pytest.raises(ConfigError) as err:
+        learned_inverse_model("MountainCar-v0", MountainCarHeuristic(), {"h": 1}, **kwargs)
+    message = str(err.value)
+    assert "\n" not in message and "inverse_model" in message and str(entry.parent) in message
+
+
 @pytest.mark.slow
 def test_inverse_dynamics_run_learns_and_logs_like_gsrl(compose_cfg, tmp_path):
     """A tiny run: the translator improves on the grid, metrics.csv has GSRL's columns, summary its keys."""
