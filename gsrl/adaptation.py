@@ -12,7 +12,9 @@ the forward model: no reward, no hidden state, no old observation.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -399,3 +401,27 @@ class GSRL:
         self.running_loss, self.member_age = state["running_loss"], state["member_age"]
         for name in self.COUNTERS:
             setattr(self, name, state[name])
+
+
+class TranslatorRun:
+    """What the pipeline drives of a method that trains a translator in a loop (``self.agent``)."""
+
+    artifact = ("translator.pt", "translator")  # the saved model's file name and its W&B artifact name
+    agent: GSRL
+    translator: Translator
+
+    @property
+    def env_steps(self) -> int:
+        return self.agent.env_steps
+
+    @property
+    def episodes(self) -> int:
+        return self.agent.episodes
+
+    def train(self, steps: int, after_step: Callable[[], None]) -> None:
+        while self.agent.env_steps < steps:
+            self.agent.step()
+            after_step()
+
+    def save(self, path: Path) -> None:
+        torch.save(self.translator.state_dict(), path)

@@ -42,7 +42,29 @@ def oracle(
     return ORACLES[env_id]()
 
 
-class LearnedForwardModel(nn.Module):
+class TransitionMLP(nn.Module):
+    """A ReLU MLP over (o, Δo)-like inputs with o and Δo statistics fitted on the training split
+    (the learned forward model and the inverse dynamics model share it)."""
+
+    def __init__(self, obs_dim: int, d_in: int, d_out: int, hidden: int, layers: int):
+        super().__init__()
+        sizes = [d_in] + [hidden] * layers
+        blocks: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            blocks += [nn.Linear(a, b), nn.ReLU()]
+        self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], d_out))
+        for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
+            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
+
+    def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
+        """Fit shifts and scales of o and Δo on the training split (a step's Δo is tiny next to o)."""
+        self.obs_mean.copy_(obs.mean(0))
+        self.obs_std.copy_(obs.std(0).clamp_min(1e-6))
+        self.delta_mean.copy_(delta.mean(0))
+        self.delta_std.copy_(delta.std(0).clamp_min(1e-8))
+
+
+class LearnedForwardModel(TransitionMLP):
     """The paper's MLP: [o, one-hot a] -> normalised Δo, 3 hidden layers of 256 ReLU units.
 
     With continuous actions (``n_actions == 0``) the action vector of ``action_dim`` entries is
@@ -50,22 +72,8 @@ class LearnedForwardModel(nn.Module):
     """
 
     def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3, action_dim: int = 0):
-        super().__init__()
+        super().__init__(obs_dim, obs_dim + (n_actions or action_dim), obs_dim, hidden, layers)
         self.n_actions = n_actions
-        sizes = [obs_dim + (n_actions or action_dim)] + [hidden] * layers
-        blocks: list[nn.Module] = []
-        for a, b in zip(sizes[:-1], sizes[1:]):
-            blocks += [nn.Linear(a, b), nn.ReLU()]
-        self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], obs_dim))
-        for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
-            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
-
-    def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
-        """Fit input/output shifts and scales on the training split."""
-        self.obs_mean.copy_(obs.mean(0))
-        self.obs_std.copy_(obs.std(0).clamp_min(1e-6))
-        self.delta_mean.copy_(delta.mean(0))
-        self.delta_std.copy_(delta.std(0).clamp_min(1e-8))
 
     def normalised_delta(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = (obs - self.obs_mean) / self.obs_std

@@ -21,35 +21,27 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from gsrl.adaptation import AdaptationSettings, Diverged
+from gsrl.adaptation import AdaptationSettings, Diverged, TranslatorRun
 from gsrl.cache import cached_artifact
 from gsrl.config import ConfigError
-from gsrl.dynamics import Transitions, collect_transitions, load_cached_weights, split_by_episode
+from gsrl.dynamics import (
+    TransitionMLP,
+    Transitions,
+    collect_transitions,
+    load_cached_weights,
+    split_by_episode,
+)
 from gsrl.envs import make_env
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy
 from gsrl.translator import Translator, translator_for
 
 
-class InverseDynamicsModel(nn.Module):
+class InverseDynamicsModel(TransitionMLP):
     """f⁻¹: [o_t, o_{t+1} - o_t] (standardised) -> action logits, an MLP of ReLU layers."""
 
     def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3):
-        super().__init__()
-        sizes = [2 * obs_dim] + [hidden] * layers
-        blocks: list[nn.Module] = []
-        for a, b in zip(sizes[:-1], sizes[1:]):
-            blocks += [nn.Linear(a, b), nn.ReLU()]
-        self.net = nn.Sequential(*blocks, nn.Linear(sizes[-1], n_actions))
-        for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
-            self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
-
-    def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
-        """Fit input shifts and scales on the training split (a step's Δo is tiny next to o)."""
-        self.obs_mean.copy_(obs.mean(0))
-        self.obs_std.copy_(obs.std(0).clamp_min(1e-6))
-        self.delta_mean.copy_(delta.mean(0))
-        self.delta_std.copy_(delta.std(0).clamp_min(1e-8))
+        super().__init__(obs_dim, 2 * obs_dim, n_actions, hidden, layers)
 
     def forward(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         x = (obs - self.obs_mean) / self.obs_std
@@ -211,11 +203,10 @@ class InverseDynamicsAdaptation:
         }
 
 
-class InverseDynamicsRun:
+class InverseDynamicsRun(TranslatorRun):
     """``method=inverse_dynamics`` as the pipeline drives it, with GSRL's metric and summary names."""
 
     label = "inverse dynamics"  # progress bar
-    artifact = ("translator.pt", "translator")
 
     def __init__(
         self, cfg: Any, policy: Policy, perturbation: Any, build: Callable[..., Any], policy_key: dict
@@ -238,14 +229,6 @@ class InverseDynamicsRun:
             env, policy, self.inverse_model, self.translator, settings, cfg.method.epsilon, cfg.beta, cfg.seed
         )
 
-    @property
-    def env_steps(self) -> int:
-        return self.agent.env_steps
-
-    @property
-    def episodes(self) -> int:
-        return self.agent.episodes
-
     def diagnostics(self) -> dict[str, Any]:
         """The inverse model's held-out accuracy on old-encoding transitions (cf. f's errors for GSRL)."""
         return {"inverse_model/accuracy": self.accuracy}
@@ -255,11 +238,3 @@ class InverseDynamicsRun:
         translate = lambda o: self.translator.translate(o, 0)  # noqa: E731
         metrics = {**evaluator.evaluate(translate), **self.agent.last_losses, "population/selected": 0}
         return metrics, evaluator.translated_actor(translate)
-
-    def train(self, steps: int, after_step: Callable[[], None]) -> None:
-        while self.agent.env_steps < steps:
-            self.agent.step()
-            after_step()
-
-    def save(self, path: Path) -> None:
-        torch.save(self.translator.state_dict(), path)

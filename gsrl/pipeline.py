@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import random
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from gsrl.adaptation import GSRL, AdaptationSettings, Diverged
+from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, TranslatorRun
 from gsrl.cache import writable_dir
 from gsrl.checkpoint import (
     CHECKPOINT,
@@ -117,11 +116,10 @@ def method_name(cfg: DictConfig) -> str:
     return name
 
 
-class GSRLRun:
+class GSRLRun(TranslatorRun):
     """GSRL as the pipeline drives it: the adaptation loop, its acting translator, its diagnostics."""
 
     label = "adaptation"  # progress bar
-    artifact = ("translator.pt", "translator")  # the saved model's file name and its W&B artifact name
 
     def __init__(self, cfg: DictConfig, policy: Any, perturbation: Any):
         self.cfg, self.policy = cfg, policy
@@ -150,14 +148,6 @@ class GSRLRun:
             cfg.seed,
         )
 
-    @property
-    def env_steps(self) -> int:
-        return self.agent.env_steps
-
-    @property
-    def episodes(self) -> int:
-        return self.agent.episodes
-
     def diagnostics(self) -> dict[str, Any]:
         """The forward model's 1- and λ-step errors on fresh transitions of the source policy."""
         cfg = self.cfg
@@ -182,14 +172,6 @@ class GSRLRun:
             "population/selected": member,
         }
         return metrics, evaluator.translated_actor(translate)
-
-    def train(self, steps: int, after_step: Callable[[], None]) -> None:
-        while self.agent.env_steps < steps:
-            self.agent.step()
-            after_step()
-
-    def save(self, path: Path) -> None:
-        torch.save(self.translator.state_dict(), path)
 
     def state_dict(self) -> dict[str, Any]:
         """The loop and its training env: what a checkpoint needs to continue this run exactly."""
