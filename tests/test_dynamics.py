@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -159,6 +161,12 @@ def test_learned_forward_model_beats_no_change_baseline():
     assert errors["forward_model/one_step_rmse"] < 0.5 * baseline
     assert errors["forward_model/lookahead_rmse"] >= errors["forward_model/one_step_rmse"] * 0.5
     assert not model.training and not any(p.requires_grad for p in model.parameters())
+    fast = copy.deepcopy(model)
+    fast.net.to(torch.bfloat16)  # forward_model.dtype=bfloat16: only the run-time precision changes
+    fast_errors = forward_model_errors(fast, hold, 5, HALF_RANGE)
+    # measured on the 50k-step cached model: λ = 10 RMSE 0.01683 -> 0.01695 (+0.7 %)
+    assert fast_errors["forward_model/lookahead_rmse"] < 1.05 * errors["forward_model/lookahead_rmse"]
+    assert fast_errors["forward_model/lookahead_rmse"] != errors["forward_model/lookahead_rmse"]
 
 
 def test_learned_forward_model_is_cached(tmp_path):
@@ -182,8 +190,14 @@ def test_learned_forward_model_is_cached(tmp_path):
         torch.testing.assert_close(second.state_dict()[key], value)
     obs = torch.tensor([[-0.5, 0.01]])
     assert torch.isfinite(second(obs, torch.tensor([2]))).all()
+    fast = learned(ENV, policy, **kwargs, dtype="bfloat16")  # the same cache entry, run in bf16
+    assert fast.net[0].weight.dtype == torch.bfloat16 and fast(obs, torch.tensor([2])).dtype == torch.float32
+    assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 1
     learned(ENV, policy, **{**kwargs, "epochs": 2})
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2
+    allowed = r"^forward_model.dtype='float16' is invalid: allowed: \['bfloat16', 'float32'\]$"
+    with pytest.raises(ConfigError, match=allowed):
+        learned(ENV, policy, **kwargs, dtype="float16")
 
 
 class _Unfused:
