@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ import torch
 from torch import nn
 
 from gsrl.dynamics import ForwardModel, rollout, rollout_to
-from gsrl.policies import Policy, action_layout, env_action, random_action
+from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.translator import PopulationMLP, Translator
 
 
@@ -190,12 +191,13 @@ class GSRL:
         if self.explore_left > 0:
             self.explore_left -= 1
             return self.explore_action
-        if self.rng.random() < self.s.epsilon:
-            self.explore_action = random_action(self.env.action_space, self.rng)
-            self.explore_left = self.s.explore_hold - 1
-            return self.explore_action
-        x = self.translator.translate(torch.from_numpy(obs[None]), self.selected)
-        return env_action(self.policy.act(x)[0])
+        translated = partial(self.translator.translate, torch.from_numpy(obs[None]), self.selected)
+        action, explored = epsilon_greedy(
+            self.env.action_space, self.rng, self.s.epsilon, self.policy, translated
+        )
+        if explored:
+            self.explore_action, self.explore_left = action, self.s.explore_hold - 1
+        return action
 
     def step(self) -> None:
         """One real env step, the windows it completes, and the scheduled updates."""

@@ -64,6 +64,9 @@ class EnvSpec:
     obs_high: np.ndarray
     obs_names: tuple[str, ...]
     map_dims: tuple[int, int] = (0, 1)  # the state dims of the policy maps (figure 7's axes)
+    action_names: tuple[str, ...] = ()  # discrete actions' meanings (legends); () for continuous
+    action_low: float = 0.0  # continuous actions: the colour scale of the policy maps
+    action_high: float = 0.0
 
     def grid_points(self, points: int) -> int:
         """Points per state dim: about points² states in all, odd so the box centre is on the grid."""
@@ -97,6 +100,7 @@ SPECS: dict[str, EnvSpec] = {
         obs_low=np.array([-1.2, -0.07]),
         obs_high=np.array([0.6, 0.07]),
         obs_names=("position", "velocity"),
+        action_names=("push left", "no push", "push right"),
     ),
     # The terminal box of x and θ (gymnasium: |x| > 2.4 or |θ| > 12° ends the episode); velocities
     # are unbounded in gymnasium, ±2 covers what a balancing policy sees.
@@ -112,6 +116,7 @@ SPECS: dict[str, EnvSpec] = {
         obs_high=np.array([2.4, 2.0, 0.2095, 2.0]),
         obs_names=("x", "x_dot", "theta", "theta_dot"),
         map_dims=(2, 3),
+        action_names=("push left", "push right"),
     ),
     # Gymnasium's own bounds: angles wrap to [-π, π], velocities are clipped to ±4π and ±9π.
     "Acrobot-v1": EnvSpec(
@@ -125,6 +130,7 @@ SPECS: dict[str, EnvSpec] = {
         obs_low=np.array([-1, -1, -1, -1, -4 * np.pi, -9 * np.pi]),
         obs_high=np.array([1, 1, 1, 1, 4 * np.pi, 9 * np.pi]),
         obs_names=("cos_theta1", "sin_theta1", "cos_theta2", "sin_theta2", "theta1_dot", "theta2_dot"),
+        action_names=("torque -1", "torque 0", "torque +1"),
     ),
     # Continuous torque in [-2, 2]; θ̇ is clipped to ±8 by gymnasium.
     "Pendulum-v1": EnvSpec(
@@ -138,6 +144,8 @@ SPECS: dict[str, EnvSpec] = {
         obs_low=np.array([-1.0, -1.0, -8.0]),
         obs_high=np.array([1.0, 1.0, 8.0]),
         obs_names=("cos_theta", "sin_theta", "theta_dot"),
+        action_low=-2.0,
+        action_high=2.0,
     ),
 }
 

@@ -12,6 +12,7 @@ for bias.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from gsrl.dynamics import (
 )
 from gsrl.envs import make_env
 from gsrl.evaluation import Actor, Evaluator
-from gsrl.policies import Policy
+from gsrl.policies import Policy, epsilon_greedy
 from gsrl.translator import Translator, translator_for
 
 
@@ -162,16 +163,16 @@ class InverseDynamicsAdaptation:
 
     def act(self, obs: np.ndarray) -> int:
         """a_t = π(μ(o⁺_t)), ε-greedy: the actions are the labels, so they must vary."""
-        if self.rng.random() < self.epsilon:
-            return int(self.rng.integers(self.policy.n_actions))
-        return int(self.policy.act(self.translator.translate(torch.from_numpy(obs[None]), 0))[0])
+        translated = partial(self.translator.translate, torch.from_numpy(obs[None]), 0)
+        return int(epsilon_greedy(self.env.action_space, self.rng, self.epsilon, self.policy, translated)[0])
 
     def step(self) -> None:
         """One real env step, stored, and one update once the buffer holds learning_starts steps."""
+        # o⁺ statistics over every observation acted on (each episode's first too), as GSRL's windows
+        self.translator.input_norm.update(torch.from_numpy(self.obs[None]))
         action = self.act(self.obs)
         next_obs, _, terminated, truncated, _ = self.env.step(action)
         self.buffer.add(self.obs, action, next_obs)
-        self.translator.input_norm.update(torch.from_numpy(next_obs[None]))
         self.env_steps += 1
         self.obs = next_obs
         if terminated or truncated:

@@ -9,30 +9,40 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import PathCollection  # noqa: E402
 
 from gsrl.envs import EnvSpec  # noqa: E402
 
-ACTION_STYLE = {
-    0: ("o", "tab:blue", "left"),
-    1: ("s", "tab:green", "no-op"),
-    2: ("x", "tab:orange", "right"),
-}
+MARKERS = (("o", "tab:blue"), ("s", "tab:green"), ("x", "tab:orange"), ("^", "tab:purple"))
 
 
 def policy_map(
-    ax: plt.Axes, states: np.ndarray, actions: np.ndarray, names: tuple[str, ...], title: str
-) -> None:
-    """Actions over the true state grid: blue circles left, green squares no-op, orange crosses right;
-    continuous actions (N, A) as the colour of their first entry."""
+    ax: plt.Axes, states: np.ndarray, actions: np.ndarray, spec: EnvSpec, title: str
+) -> PathCollection | None:
+    """Actions over the true state grid, one marker per discrete action named by the env spec;
+    continuous actions (N, A) as the colour of their first entry on the action bounds' scale."""
+    names = tuple(spec.state_names[i] for i in spec.map_dims)
+    drawn = None
     if actions.ndim == 2:
-        ax.scatter(states[:, 0], states[:, 1], s=8, c=actions[:, 0], cmap="coolwarm", marker="s")
+        drawn = ax.scatter(
+            states[:, 0],
+            states[:, 1],
+            s=8,
+            c=actions[:, 0],
+            cmap="coolwarm",
+            marker="s",
+            vmin=spec.action_low,
+            vmax=spec.action_high,
+        )
     for action in np.unique(actions) if actions.ndim == 1 else []:
-        marker, colour, label = ACTION_STYLE.get(int(action), ("+", "grey", f"action {action}"))
+        marker, colour = MARKERS[int(action) % len(MARKERS)]
+        label = spec.action_names[action] if action < len(spec.action_names) else f"action {action}"
         pick = actions == action
         ax.scatter(states[pick, 0], states[pick, 1], s=8, marker=marker, c=colour, label=label)
     ax.set_xlabel(f"true {names[0]}")
     ax.set_ylabel(f"true {names[1]}")
     ax.set_title(title)
+    return drawn
 
 
 def save_policy_maps(
@@ -49,16 +59,17 @@ def save_policy_maps(
     """
     on_slice = spec.map_slice(states)
     xy = states[on_slice][:, list(spec.map_dims)]
-    names = tuple(spec.state_names[i] for i in spec.map_dims)
     fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4 + 0.3 * bool(title)), squeeze=False)
     for ax, (map_title, actions) in zip(axes[0], maps):
-        policy_map(ax, xy, actions[on_slice], names, map_title)
+        drawn = policy_map(ax, xy, actions[on_slice], spec, map_title)
     if title:
         fig.suptitle(title)
     handles, labels = axes[0][0].get_legend_handles_labels()
     if labels:
         fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
+    if drawn is not None:  # one colour scale (the action bounds) for every map of the row
+        fig.colorbar(drawn, ax=axes[0].tolist(), label="action (first entry)", shrink=0.8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

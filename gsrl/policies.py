@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any, Protocol
@@ -190,6 +191,20 @@ def random_action(space: gym.spaces.Space, rng: np.random.Generator) -> int | np
     if isinstance(space, gym.spaces.Discrete):
         return int(rng.integers(space.n))
     return rng.uniform(space.low, space.high).astype(np.float32)
+
+
+def epsilon_greedy(
+    space: gym.spaces.Space,
+    rng: np.random.Generator,
+    epsilon: float,
+    policy: Policy,
+    translated: Callable[[], torch.Tensor],
+) -> tuple[int | np.ndarray, bool]:
+    """The adaptation loops' a_t: with probability ε a random action from ``rng``, else π of the
+    translation (computed only then), as env.step takes it; and whether it explored."""
+    if rng.random() < epsilon:
+        return random_action(space, rng), True
+    return env_action(policy.act(translated())[0]), False
 
 
 def env_action(action: torch.Tensor | np.ndarray) -> int | np.ndarray:

@@ -22,6 +22,7 @@ from conftest import REPO, TESTS, isolated_env
 from test_adaptation import SPEC, make_agent
 from test_launch import FAST, one_line_error
 from test_pipeline import FAST as RUN_FAST
+from test_pipeline import run_numbers
 
 from gsrl.checkpoint import (
     CHECKPOINT,
@@ -36,10 +37,8 @@ from gsrl.pipeline import run
 
 pytestmark = pytest.mark.slow
 
+
 # Not numbers of the run: they differ between any two jobs.
-UNSHARED = ("wall_s", "env_steps_per_s", "output_dir", "config")
-
-
 def spawn(tmp_path: Path, *args: str) -> subprocess.Popen:
     """``python launch.py *args`` in the background, in the same isolated environment as ``launch``."""
     env = {**os.environ, **isolated_env(tmp_path / "env"), "TQDM_DISABLE": "1"}
@@ -68,9 +67,9 @@ def kill_when(proc: subprocess.Popen, ready, timeout: float = 240) -> None:
 
 
 def summary_numbers(out: Path) -> dict:
-    """summary.json without the entries that differ between any two jobs."""
-    summary = json.loads((out / "summary.json").read_text())
-    return {k: v for k, v in summary.items() if k not in UNSHARED}
+    """summary.json without the entries that differ between any two jobs (and the config: resume=true)."""
+    summary = run_numbers(json.loads((out / "summary.json").read_text()))
+    return {k: v for k, v in summary.items() if k != "config"}
 
 
 def metrics_rows(out: Path) -> list[dict]:

@@ -1,0 +1,42 @@
+"""Policy maps: legends name each env's own actions; continuous maps share the action bounds' scale."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from gsrl.envs import env_spec
+from gsrl.plots import policy_map, save_policy_maps
+
+
+@pytest.mark.parametrize(
+    ("env_id", "labels"),
+    [
+        ("MountainCar-v0", ["push left", "no push", "push right"]),
+        ("CartPole-v1", ["push left", "push right"]),
+        ("Acrobot-v1", ["torque -1", "torque 0", "torque +1"]),
+    ],
+)
+def test_discrete_legend_names_the_envs_actions(env_id, labels):
+    """The legend says what each action does in this env (CartPole has no no-op)."""
+    spec = env_spec(env_id)
+    states = spec.grid(9)[:, list(spec.map_dims)]
+    actions = np.arange(len(states)) % len(labels)
+    fig, ax = plt.subplots()
+    policy_map(ax, states, actions, spec, "t")
+    assert ax.get_legend_handles_labels()[1] == labels
+    plt.close(fig)
+
+
+def test_continuous_maps_share_the_action_bounds_scale(tmp_path):
+    """Two maps with different action ranges are drawn on one colour scale: Pendulum's [-2, 2]."""
+    spec = env_spec("Pendulum-v1")
+    states = spec.grid(9)
+    fig, ax = plt.subplots()
+    drawn = policy_map(ax, states, np.full((len(states), 1), 0.5), spec, "t")
+    assert drawn.get_clim() == (-2.0, 2.0)
+    plt.close(fig)
+    maps = [("source", np.linspace(-2, 2, len(states))[:, None]), ("later", np.zeros((len(states), 1)))]
+    path = save_policy_maps(tmp_path / "maps.png", spec, states, maps, "Pendulum")
+    assert path.stat().st_size > 0
