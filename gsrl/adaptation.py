@@ -61,12 +61,6 @@ class AdaptationSettings:
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
-    keep_best: bool = False  # a frozen copy of the best member so far competes for acting (see GSRL._keep)
-
-    @property
-    def members(self) -> int:
-        """Translators in the batched model: the trained population, plus the keeper."""
-        return self.population + int(self.keep_best)
 
 
 class WindowBuffer:
@@ -176,8 +170,7 @@ class GSRL:
         self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.running_loss = torch.full((members,), float("inf"))
         self.member_age = torch.zeros(members, dtype=torch.long)
-        self.restarts = self.keeps = 0
-        self.keeper = members - 1 if settings.keep_best else None  # the frozen slot, never trained
+        self.restarts = 0
         self.explore_action, self.explore_left = 0, 0
         self.selected = 0
         self.env_steps = self.episodes = self.updates = 0
@@ -299,7 +292,7 @@ class GSRL:
             recon, tr.standardise(obs_plus).expand_as(recon), delta=d, reduction="none"
         ).mean((1, 2))
         total = trans + self.beta * rec  # (P,)
-        loss = total[: self.keeper].sum()  # the keeper's loss is measured, never minimised
+        loss = total.sum()
         if not torch.isfinite(loss):
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
         if self.s.lr_final is not None:
@@ -336,41 +329,17 @@ class GSRL:
         fresh = torch.isinf(self.running_loss)
         self.running_loss = torch.where(fresh, total, (1 - a) * self.running_loss + a * total)
         self.member_age += 1
-        if self.keeper is not None:
-            self._keep()
         best = int(torch.argmin(self.running_loss))
         if self.running_loss[best] < (1 - self.s.selection_margin) * self.running_loss[self.selected]:
             self.selected = best
         if self.s.reinit_ratio > 0:
             self._restart_stuck()
 
-    def _keep(self) -> None:
-        """Copy a trained member into the keeper slot once it scores clearly better than the keeper.
-
-        The trained members' translations drift along directions the loss barely sees (README,
-        "Drift"); the keeper holds the best one found so far, scored on the same batches, so the
-        loop can act with it while the population wanders, judged by self-supervised losses only."""
-        k, margin = self.keeper, self.s.selection_margin
-        best = int(torch.argmin(self.running_loss[:k]))
-        if not self.running_loss[best] < (1 - margin) * self.running_loss[k]:
-            return
-        tr = self.translator
-        with torch.no_grad():
-            for net in (tr.mu, tr.mu_inv):
-                for p in net.parameters():
-                    p[k] = p[best]
-            for target, online in zip(self.target_mu.parameters(), tr.mu.parameters()):
-                target[k] = online[k]  # the keeper's targets come from itself: it stays fixed
-        self.running_loss[k] = self.running_loss[best]
-        self.keeps += 1
-
     def _restart_stuck(self) -> None:
         """Give members stuck far above the best loss a fresh start (judged by own losses only)."""
         best = self.running_loss.min()
         stuck = (self.running_loss > self.s.reinit_ratio * best) & (self.member_age >= self.s.reinit_patience)
         stuck[self.selected] = False
-        if self.keeper is not None:
-            stuck[self.keeper] = False
         if not stuck.any():
             return
         tr = self.translator
@@ -391,7 +360,6 @@ class GSRL:
     # ---------------------------------------------------------------- checkpoints
     COUNTERS = (
         "restarts",
-        "keeps",
         "selected",
         "env_steps",
         "episodes",

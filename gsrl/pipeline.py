@@ -133,7 +133,7 @@ class GSRLRun(TranslatorRun):
             cfg.env.id,
             train_env.observation_space.shape[0],
             settings.hidden,
-            settings.members,
+            settings.population,
             settings.normalise_input,
         )
         self.normalise = self.translator.to_normalised

@@ -52,7 +52,7 @@ def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, recor
         torch.as_tensor(old.low),
         torch.as_tensor(old.high),
         hidden=s.hidden,
-        members=s.members,
+        members=s.population,
         normalise_input=s.normalise_input,
     )
     return GSRL(
@@ -235,37 +235,6 @@ def test_updates_keep_the_selected_member_near_the_lowest_running_loss():
             assert float(loss.min()) >= (1 - margin) * float(loss[agent.selected]) - 1e-12
     assert agent.updates > 0 and torch.isfinite(agent.running_loss).all()
     assert {"loss/translation", "loss/reconstruction"} <= set(agent.last_losses)
-
-
-def test_keeper_holds_the_best_member_and_is_never_trained():
-    """keep_best: the last slot copies a trained member once it scores clearly better, then stays
-    fixed through updates (its loss is measured, never minimised) and can be the acting member."""
-    agent = make_agent(population=2, keep_best=True, selection_ema=1.0, selection_margin=0.1)
-    tr, k = agent.translator, agent.keeper
-    assert tr.members == 3 and k == 2
-    agent._select(torch.tensor([1.0, 0.5, float("inf")]))  # member 1 beats the empty keeper
-    assert agent.keeps == 1
-    for p in (*tr.mu.parameters(), *tr.mu_inv.parameters()):
-        assert torch.equal(p[k], p[1])
-    agent._select(torch.tensor([1.0, 0.48, 0.5]))  # 4 % better than the keeper: no copy
-    assert agent.keeps == 1
-    agent._select(torch.tensor([9.0, 9.0, 0.1]))  # trained members drift away: act with the keeper
-    assert agent.keeps == 1 and agent.selected == k
-    for target, online in zip(agent.target_mu.parameters(), tr.mu.parameters(), strict=True):
-        assert torch.equal(target[k], online[k])
-
-
-def test_keeper_is_frozen_between_copies():
-    """With copies ruled out (margin 1), updates leave the keeper's weights exactly as they were."""
-    agent = make_agent(population=2, keep_best=True, selection_margin=1.0)
-    params = (*agent.translator.mu.parameters(), *agent.translator.mu_inv.parameters())
-    before = [p.detach().clone() for p in params]
-    for _ in range(120):
-        agent.step()
-    assert agent.updates > 0 and agent.keeps == 0
-    for b, p in zip(before, params, strict=True):
-        assert torch.equal(p[agent.keeper], b[agent.keeper])
-        assert not torch.equal(p[:2], b[:2])  # the trained members did move
 
 
 def test_restart_reinitialises_only_stuck_members():

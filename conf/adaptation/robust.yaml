@@ -26,4 +26,3 @@ scale_free_selection: true
 selection_margin: 0.1
 reinit_ratio: 2.0
 reinit_patience: 1000
-keep_best: false   # true: a frozen copy of the best member so far competes for acting (README, "Drift")
