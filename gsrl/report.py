@@ -153,10 +153,16 @@ def plot_policy_maps(label: str, jobs: list[Job], path: Path) -> Path | None:
     return save_policy_maps(path, spec, states, maps, title=f"{label}, seed {job.seed}")
 
 
+def quartiles(values: list[float]) -> list[float] | None:
+    """25th, 50th and 75th percentiles, or None when no seed got there."""
+    return [float(q) for q in np.percentile(values, [25, 50, 75])] if values else None
+
+
 def statistics(jobs: list[Job]) -> dict[str, Any]:
     """Per configuration: success rate, steps to recovery (median, IQR), final return/agreement, wall time."""
     done = [j.summary for j in jobs if not j.failed]
     reached = [s["steps_to_recovery"] for s in done if s["steps_to_recovery"] is not None]
+    returned = [s["steps_to_return"] for s in done if s.get("steps_to_return") is not None]
 
     def mean_std(key: str) -> tuple[float, float] | None:
         values = [s[key] for s in done if s.get(key) is not None]
@@ -167,9 +173,9 @@ def statistics(jobs: list[Job]) -> dict[str, Any]:
         "failed": len(jobs) - len(done),
         "recovered_at_end": sum(bool(s["recovered_at_end"]) for s in done),
         "ever_recovered": len(reached),
-        "steps_to_recovery_quartiles": [float(q) for q in np.percentile(reached, [25, 50, 75])]
-        if reached
-        else None,
+        "steps_to_recovery_quartiles": quartiles(reached),
+        "ever_returned": len(returned),
+        "steps_to_return_quartiles": quartiles(returned),
         "final_return": mean_std("final_return"),
         "final_agreement": mean_std("final_agreement"),
         "source_return": mean_std("source_return"),
@@ -178,8 +184,8 @@ def statistics(jobs: list[Job]) -> dict[str, Any]:
 
 
 TABLE_HEADER = (
-    "| configuration | seeds | recovered at end | median steps to recovery (IQR) | final return "
-    "| final agreement | wall time per job (s) |"
+    "| configuration | seeds | recovered at end | median steps to recovery (IQR) "
+    "| median steps to return (IQR) | final return | final agreement | wall time per job (s) |"
 )
 
 
@@ -189,17 +195,39 @@ def markdown_table(stats: dict[str, dict[str, Any]]) -> str:
     def pm(value: tuple[float, float] | None, spec: str) -> str:
         return "n/a" if value is None else f"{value[0]:{spec}} ± {value[1]:{spec}}"
 
-    lines = [TABLE_HEADER, "|---|---|---|---|---|---|---|"]
+    def median_iqr(q: list[float] | None, seeds: int) -> str:
+        return "never" if q is None else f"{q[1]:.0f} ({q[0]:.0f}–{q[2]:.0f}), {seeds} seeds"
+
+    lines = [TABLE_HEADER, "|---|---|---|---|---|---|---|---|"]
     for label, s in stats.items():
-        q = s["steps_to_recovery_quartiles"]
-        steps = "never" if q is None else f"{q[1]:.0f} ({q[0]:.0f}–{q[2]:.0f}), {s['ever_recovered']} seeds"
+        steps = median_iqr(s["steps_to_recovery_quartiles"], s["ever_recovered"])
+        returned = median_iqr(s["steps_to_return_quartiles"], s["ever_returned"])
         failed = f" ({s['failed']} failed)" if s["failed"] else ""
         lines.append(
             f"| `{label}` | {s['seeds']}{failed} | {s['recovered_at_end']}/{s['seeds']} | {steps} "
-            f"| {pm(s['final_return'], '.1f')} | {pm(s['final_agreement'], '.3f')} "
+            f"| {returned} | {pm(s['final_return'], '.1f')} | {pm(s['final_agreement'], '.3f')} "
             f"| {pm(s['wall_s'], '.1f')} |"
         )
     return "\n".join(lines)
+
+
+def retrain_ratios(stats: dict[str, dict[str, Any]]) -> list[str]:
+    """For each GSRL configuration with a retraining twin (same label, method=retrain): how many times
+    more env steps retraining needed to reach the source return (medians over the seeds that did)."""
+    lines = []
+    for label, s in stats.items():
+        twin = stats.get(label.replace("method=gsrl", "method=retrain"))
+        if "method=gsrl" not in label or twin is None:
+            continue
+        gsrl_q, retrain_q = s["steps_to_return_quartiles"], twin["steps_to_return_quartiles"]
+        if gsrl_q is None or retrain_q is None:
+            lines.append(f"`{label}` vs retraining: no ratio (a method never reached the source return).")
+        else:
+            lines.append(
+                f"`{label}` vs retraining: retraining needed {retrain_q[1] / gsrl_q[1]:.1f}× the env steps "
+                f"to reach the source return (median {retrain_q[1]:.0f} vs {gsrl_q[1]:.0f})."
+            )
+    return lines
 
 
 def slug(label: str) -> str:
@@ -234,11 +262,15 @@ def write_report(sweep: Path) -> Path:
         "",
         f"{len(jobs)} jobs, {len(groups)} configurations (overrides minus `seed`). *Recovered at end*: "
         "return within `eval.return_tolerance` of the source policy's and agreement ≥ "
-        "`eval.agreement_threshold` at the last evaluation; steps to recovery over the seeds that recovered.",
+        "`eval.agreement_threshold` at the last evaluation; steps to recovery over the seeds that recovered. "
+        "*Steps to return*: the first evaluation with the return criterion alone (the paper's figure 6a "
+        "compares returns; a retrained policy has no agreement to meet).",
         "",
         markdown_table(stats),
         "",
         f"Source policy return: {np.mean(source):.1f}." if source else "",
+        "",
+        *retrain_ratios(stats),
         "",
         *[f"![{f.stem}]({f.name})" for f in figures],
     ]

@@ -234,11 +234,13 @@ def test_paper_fig6a_tiny_sweep_and_its_report(launch, tmp_path):
     assert set(rows) == {"method=gsrl", "method=retrain"}
     for label, cells in rows.items():
         group = [s for s in jobs if f"method={s['config']['method']['name']}" == label]
-        seeds, recovered, steps, final_return, agreement, wall = cells
+        seeds, recovered, steps, returned, final_return, agreement, wall = cells
         assert seeds == "2"
         assert recovered == f"{sum(s['recovered_at_end'] for s in group)}/2"
         reached = [s["steps_to_recovery"] for s in group if s["steps_to_recovery"] is not None]
         assert steps == "never" if not reached else steps.startswith(f"{np.median(reached):.0f} (")
+        back = [s["steps_to_return"] for s in group if s["steps_to_return"] is not None]
+        assert returned == "never" if not back else returned.startswith(f"{np.median(back):.0f} (")
         for cell, key, tol in ((final_return, "final_return", 0.051), (agreement, "final_agreement", 5e-4)):
             values = [s[key] for s in group]
             assert mean_std(cell) == pytest.approx((np.mean(values), np.std(values)), abs=tol)
@@ -297,6 +299,7 @@ def test_statistics_median_and_iqr_over_the_seeds_that_recovered(tmp_path):
             "status": status,
             "config": {"seed": seed},
             "steps_to_recovery": steps,
+            "steps_to_return": None if steps is None else steps // 2,
             "recovered_at_end": end,
             "final_return": ret,
             "final_agreement": 0.9,
@@ -316,7 +319,30 @@ def test_statistics_median_and_iqr_over_the_seeds_that_recovered(tmp_path):
     assert (stats["seeds"], stats["failed"], stats["recovered_at_end"]) == (4, 1, 1)
     assert stats["final_return"] == pytest.approx((np.mean([-120, -150, -200]), np.std([-120, -150, -200])))
     row = table_rows(markdown_table({"lookahead=10": stats}))["lookahead=10"]
-    assert row[:3] == ["4 (1 failed)", "1/4", "2000 (1500–2500), 2 seeds"]
+    assert row[:4] == ["4 (1 failed)", "1/4", "2000 (1500–2500), 2 seeds", "1000 (750–1250), 2 seeds"]
+
+
+def test_report_states_retrainings_steps_to_return_as_a_ratio():
+    """A GSRL configuration and its method=retrain twin: the ratio of median steps to return."""
+    from gsrl.report import retrain_ratios
+
+    def stats(median):
+        return {"steps_to_return_quartiles": None if median is None else [0.0, median, 0.0]}
+
+    lines = retrain_ratios(
+        {
+            "method=gsrl": stats(4250.0),
+            "method=retrain": stats(42500.0),
+            "lookahead=3,method=gsrl": stats(1000.0),
+            "lookahead=3,method=retrain": stats(None),
+            "lookahead=6,method=gsrl": stats(1000.0),  # no twin: no line
+        }
+    )
+    assert lines == [
+        "`method=gsrl` vs retraining: retraining needed 10.0× the env steps to reach the source return "
+        "(median 42500 vs 4250).",
+        "`lookahead=3,method=gsrl` vs retraining: no ratio (a method never reached the source return).",
+    ]
 
 
 def test_report_groups_jobs_by_the_overrides_that_change_numbers():
