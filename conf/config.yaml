@@ -2,9 +2,9 @@
 # Groups mirror the modules of the `gsrl` package; see README.md for every option.
 defaults:
   - gsrl_schema
+  - policy: dqn          # listed before env: an env may choose its own source policy (pendulum: sac)
   - env: mountain_car
   - perturbation: swap_scale
-  - policy: dqn
   - forward_model: learned
   - adaptation: robust
   - logger: wandb

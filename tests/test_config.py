@@ -30,8 +30,14 @@ REQUIRED = {
     ("perturbation", "custom"): ["perturbation.fn=custom_perturbations.three_features"],
     ("policy", "sb3"): ["policy.path=PLACEHOLDER"],
     ("policy", "sac"): ["env=pendulum"],  # the zoo's SAC hyperparameters live in conf/env/pendulum.yaml
-    ("env", "pendulum"): ["policy=sac"],  # continuous actions: no DQN
 }
+
+
+def test_pendulum_brings_its_own_source_policy(compose_cfg):
+    """env=pendulum selects policy=sac (continuous torque: no DQN); a policy on the command line wins."""
+    assert compose_cfg("env=pendulum").policy.algo == "SAC"
+    assert compose_cfg("env=pendulum", "policy=heuristic").policy._target_ == "gsrl.policies.heuristic"
+    assert compose_cfg().policy._target_ == "gsrl.policies.trained_dqn"
 
 
 @pytest.fixture(scope="module")

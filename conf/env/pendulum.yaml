@@ -1,5 +1,10 @@
-# Pendulum-v1: continuous torque in [-2, 2]. Use with policy=sac (or policy=heuristic); policy=dqn
-# has no hyperparameters here (env.dqn) and stops with an error naming that key.
+# Pendulum-v1: continuous torque in [-2, 2]. Its source policy is policy=sac (chosen here;
+# policy=heuristic also works); policy=dqn has no hyperparameters here (env.dqn) and stops with an
+# error naming that key.
+defaults:
+  - override /policy@_global_.policy: sac   # the group's absolute package
+  - _self_
+
 id: Pendulum-v1
 full_state_init: true      # training env resets uniformly over θ ∈ [-π, π], θ̇ ∈ [-8, 8]
 max_episode_steps: null    # null: gymnasium's registered limit (200)
