@@ -123,7 +123,9 @@ def table(results: dict[str, dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policies", nargs="+", default=["heuristic", "dqn"])
+    parser.add_argument(
+        "--policies", nargs="+", default=["heuristic", "dqn"], help="source: each env's own (SAC on Pendulum)"
+    )
     parser.add_argument("--forward-models", nargs="+", default=["oracle", "learned"])
     parser.add_argument("--methods", nargs="+", default=["gsrl"], help="gsrl and/or retrain")
     parser.add_argument("--retrain-steps", type=int, default=120_000)
@@ -167,7 +169,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         else {"": ["perturbation=swap_scale"]}
     )
     configs = {
-        f"{name}{p}+{f}": [*problem, f"policy={p}", f"forward_model={f}"]
+        f"{name}{p}+{f}": [*problem, *policy_override(p), f"forward_model={f}"]
         for name, problem in problems.items()
         for p in args.policies
         for f in args.forward_models
@@ -175,7 +177,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     }
     if "retrain" in args.methods:  # the paper's baseline: no forward model, its own budget
         configs |= {
-            f"{name}{p}+retrain": [*problem, f"policy={p}", "method=retrain", f"steps={args.retrain_steps}"]
+            f"{name}{p}+retrain": [
+                *problem,
+                *policy_override(p),
+                "method=retrain",
+                f"steps={args.retrain_steps}",
+            ]
             for name, problem in problems.items()
             for p in args.policies
         }
@@ -211,6 +218,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{report['total_wall_s']:.0f} s with {args.workers} workers; details: {out / 'bench.json'}"
     )
     return report
+
+
+def policy_override(policy: str) -> list[str]:
+    """``source``: each env's own source policy (DQN; SAC on Pendulum), else that policy for all."""
+    return [] if policy == "source" else [f"policy={policy}"]
 
 
 def compose_and_warm(overrides: list[str]) -> None:

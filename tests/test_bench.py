@@ -1,0 +1,31 @@
+"""The recovery benchmark, run for real on a tiny budget: its JSON agrees with its jobs' summaries."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from gsrl.bench import main, policy_override
+
+
+def test_policy_override_source_keeps_each_envs_own_policy():
+    """``--policies source`` adds no override, so env=pendulum keeps its SAC and the others their DQN."""
+    assert policy_override("source") == []
+    assert policy_override("heuristic") == ["policy=heuristic"]
+
+
+def test_tiny_benchmark_reports_what_its_jobs_wrote(tmp_path):
+    """Two seeds of heuristic π + oracle: bench.json's per-seed rows are the jobs' own summaries."""
+    argv = ["--policies", "heuristic", "--forward-models", "oracle", "--seeds", "2", "--steps", "60"]
+    argv += ["--eval-every", "30", "--workers", "1", "--out", str(tmp_path), "-o", "eval.episodes=1"]
+    report = main(argv)
+    assert set(report["results"]) == {"heuristic+oracle"}
+    result = report["results"]["heuristic+oracle"]
+    assert result["seeds"] == 2 and result["failed_jobs"] == 0
+    [run_dir] = list(tmp_path.iterdir())
+    assert json.loads((run_dir / "bench.json").read_text())["results"] == report["results"]
+    for seed, row in enumerate(report["per_seed"]["heuristic+oracle"]):
+        summary = json.loads(Path(run_dir / "heuristic+oracle" / f"seed{seed}" / "summary.json").read_text())
+        assert row["final_return"] == summary["final_return"]
+        assert row["final_agreement"] == summary["final_agreement"]
+        assert summary["config"]["seed"] == seed and summary["env_steps"] == 60
