@@ -260,8 +260,10 @@ def test_family_envs_are_reproducible_by_seed(name, env_id, seed, reset_seed):
         obs, _ = env.reset(seed=reset_seed)
         rows = [obs]
         for _ in range(15):
-            obs, *_ = env.step(env.action_space.sample())
+            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
             rows.append(obs)
+            if terminated or truncated:  # CartPole from a full-state reset may end at once
+                break
         return np.stack(rows)
 
     np.testing.assert_array_equal(trace(), trace())
