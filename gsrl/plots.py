@@ -64,7 +64,11 @@ def save_policy_maps(
         drawn = policy_map(ax, xy, actions[on_slice], spec, map_title)
     if title:
         fig.suptitle(title)
-    handles, labels = axes[0][0].get_legend_handles_labels()
+    legend = {}  # every action drawn in any map of the row, once (the source map may lack some)
+    for ax in axes[0]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    handles, labels = list(legend.values()), list(legend)
     if labels:
         fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))

@@ -40,3 +40,22 @@ def test_continuous_maps_share_the_action_bounds_scale(tmp_path):
     maps = [("source", np.linspace(-2, 2, len(states))[:, None]), ("later", np.zeros((len(states), 1)))]
     path = save_policy_maps(tmp_path / "maps.png", spec, states, maps, "Pendulum")
     assert path.stat().st_size > 0
+
+
+def test_row_legend_names_actions_missing_from_the_first_map(tmp_path, monkeypatch):
+    """The shared legend lists every action drawn in the row, not only the first map's."""
+    import matplotlib.figure
+
+    spec = env_spec("MountainCar-v0")
+    states = spec.grid(9)
+    seen = {}
+    original = matplotlib.figure.Figure.legend
+
+    def record(self, handles, labels, **kwargs):
+        seen["labels"] = list(labels)
+        return original(self, handles, labels, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "legend", record)
+    maps = [("source", np.zeros(len(states), int)), ("later", np.arange(len(states)) % 3)]
+    save_policy_maps(tmp_path / "maps.png", spec, states, maps)
+    assert seen["labels"] == ["push left", "no push", "push right"]
