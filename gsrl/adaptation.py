@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from gsrl.dynamics import ForwardModel, rollout, rollout_to
+from gsrl.dynamics import ForwardModel, rollout, rollout_prefix
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.translator import PopulationMLP, Translator
 
@@ -47,6 +47,7 @@ class AdaptationSettings:
     train_freq: int = 1  # env steps between flushes+updates (windows are batched per flush)
     gradient_steps: int = 1
     horizon_power: float = 0.0  # k of a sampled target pair has density ∝ k^p (0: uniform, the paper)
+    pairs_per_window: int = 1  # target pairs drawn from each sampled window (they share one rollout)
     epsilon: float = 0.02
     explore_hold: int = 1  # env steps a random exploratory action is held (1: plain ε-greedy)
     targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
@@ -104,13 +105,14 @@ class WindowBuffer:
         self.size = min(self.size + len(start), self.capacity)
 
     def sample(
-        self, rng: np.random.Generator, batch: int, horizon_power: float = 0.0
+        self, rng: np.random.Generator, batch: int, horizon_power: float = 0.0, per_window: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(window, k) pairs with k inside the window: uniform k is the paper's replay of target pairs;
-        ``horizon_power`` p > 0 draws k with density ∝ k^p, favouring the far targets."""
-        idx = rng.integers(0, self.size, batch)
-        u = rng.random(batch) ** (1.0 / (1.0 + horizon_power))
-        k = (u * self.length[idx]).astype(np.int64)
+        """Windows (W,) and k (W, m) inside each: uniform k is the paper's replay of target pairs;
+        ``horizon_power`` p > 0 draws k with density ∝ k^p, favouring the far targets. ``per_window``
+        m > 1 draws m pairs from each of ⌈batch / m⌉ windows, whose targets share one rollout."""
+        idx = rng.integers(0, self.size, -(-batch // per_window))
+        u = rng.random((len(idx), per_window)) ** (1.0 / (1.0 + horizon_power))
+        k = (u * self.length[idx, None]).astype(np.int64)
         return idx, k
 
 
@@ -260,29 +262,32 @@ class GSRL:
 
     @torch.no_grad()
     def pair_targets(self, start: np.ndarray, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
-        """ô_{s+k+1} for sampled pairs only, every member: (P, B, d) in normalised old units."""
+        """ô_{s+k+1} for sampled pairs only, every member: (P, W·m, d) in normalised old units, for
+        windows (W, ...) and their k (W, m); each window is rolled out once, to its largest k."""
         tr = self.translator
-        x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, B, d)
-        members, batch = x0.shape[:2]
-        steps = torch.from_numpy(k + 1).repeat(members)
-        final = rollout_to(
+        x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, W, d)
+        members, windows = x0.shape[:2]
+        k = torch.from_numpy(k)
+        preds = rollout_prefix(
             self.forward_model,
-            x0.reshape(members * batch, -1),
+            x0.reshape(members * windows, -1),
             repeat_rows(torch.from_numpy(actions), members),
-            steps,
-        )
-        return tr.to_normalised(final).reshape(members, batch, -1)
+            (k.max(1).values + 1).repeat(members),
+        ).reshape(members, windows, -1, x0.shape[-1])
+        window = torch.arange(windows).repeat_interleave(k.shape[1])
+        return tr.to_normalised(preds[:, window, k.reshape(-1)])
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
         buf, tr = self.buffer, self.translator
-        idx, k = buf.sample(self.rng, self.s.batch_size, self.s.horizon_power)
-        obs_plus = torch.from_numpy(buf.future[idx, k])  # (B, d⁺): o⁺_{s+k+1}
+        idx, k = buf.sample(self.rng, self.s.batch_size, self.s.horizon_power, self.s.pairs_per_window)
+        pair_idx, pair_k = idx.repeat(k.shape[1]), k.reshape(-1)  # one row per (window, k) pair
+        obs_plus = torch.from_numpy(buf.future[pair_idx, pair_k])  # (B, d⁺): o⁺_{s+k+1}
         if buf.targets is None:
             target = self.pair_targets(buf.start[idx], buf.actions[idx], k)
         else:
             self._refresh(idx[: self.s.refresh_per_update])
-            target = torch.from_numpy(buf.targets[idx, :, k]).transpose(0, 1)  # (P, B, d)
+            target = torch.from_numpy(buf.targets[pair_idx, :, pair_k]).transpose(0, 1)  # (P, B, d)
         y = tr.encode(obs_plus)  # (P, B, d)
         d = self.s.huber_delta
         per_dim = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean(1)  # (P, d)

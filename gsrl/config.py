@@ -139,12 +139,9 @@ def validate(cfg: DictConfig) -> None:
     _require(ad.buffer_size >= 1, "adaptation.buffer_size", ad.buffer_size, "must be >= 1")
     _require(0 <= ad.epsilon <= 1, "adaptation.epsilon", ad.epsilon, "must be in [0, 1]")
     _require(ad.horizon_power >= 0, "adaptation.horizon_power", ad.horizon_power, "must be >= 0")
-    _require(
-        _is_int(ad.explore_hold) and ad.explore_hold >= 1,
-        "adaptation.explore_hold",
-        ad.explore_hold,
-        "must be an integer >= 1",
-    )
+    for key in ("explore_hold", "pairs_per_window"):
+        value = ad[key]
+        _require(_is_int(value) and value >= 1, f"adaptation.{key}", value, "must be an integer >= 1")
     targets = ("recompute", "stored")
     _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
     _require(

@@ -196,28 +196,27 @@ def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> 
 
 
 @torch.no_grad()
-def rollout_to(
+def rollout_prefix(
     model: ForwardModel, start: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
 ) -> torch.Tensor:
-    """Each row's prediction after its own number of ``steps`` (1..λ): (B, d).
+    """Each row's first ``steps`` (1..λ) predictions: (B, max steps, d), zeros past a row's own steps.
 
-    A fused rollout (the oracle) runs all λ steps and picks; a network shrinks the batch as rows
-    finish, which halves its cost on average for uniformly drawn horizons.
+    A fused rollout (the oracle) runs every row to the longest horizon; a network shrinks the batch
+    as rows finish, which halves its cost on average for uniformly drawn horizons.
     """
-    if hasattr(model, "rollout"):
-        return model.rollout(start, actions[:, : int(steps.max())])[torch.arange(len(start)), steps - 1]
-    order = torch.argsort(steps, descending=True)
     horizon = int(steps.max())
+    if hasattr(model, "rollout"):
+        return model.rollout(start, actions[:, :horizon])
+    order = torch.argsort(steps, descending=True)
     # rows still rolling before step j (rows are sorted by steps, so they are a prefix): slices, no gathers
-    active = (steps[order][None, :] > torch.arange(horizon + 1)[:, None]).sum(1).tolist()
+    active = (steps[order][None, :] > torch.arange(horizon)[:, None]).sum(1).tolist()
     obs, acts = start[order], actions[order]
-    final_sorted = torch.empty_like(start)
+    sorted_preds = start.new_zeros(len(start), horizon, start.shape[-1])
     for j in range(horizon):
-        obs = model(obs[: active[j]], acts[: active[j], j])
-        final_sorted[active[j + 1] : active[j]] = obs[active[j + 1] :]
-    final = torch.empty_like(start)
-    final[order] = final_sorted
-    return final
+        obs = sorted_preds[: active[j], j] = model(obs[: active[j]], acts[: active[j], j])
+    preds = torch.empty_like(sorted_preds)
+    preds[order] = sorted_preds
+    return preds
 
 
 def forward_model_errors(

@@ -311,16 +311,19 @@ def test_scale_free_score_ignores_shrinking_toward_a_point():
     assert (raw_shrunk < per_dim.mean(1) + rec).all()  # the raw loss would prefer the shrunk map
 
 
-def test_pair_targets_are_the_full_rollout_at_each_pairs_horizon():
-    """Targets for sampled (window, k) pairs equal the λ-step targets picked at k."""
+@pytest.mark.parametrize("per_window", [1, 4])
+def test_pair_targets_are_the_full_rollout_at_each_pairs_horizon(per_window):
+    """Targets for sampled (window, k) pairs equal the λ-step targets picked at k, also when several
+    pairs share a window (and its rollout)."""
     agent = make_agent(population=3, lookahead=6, learning_starts=10_000)
     for _ in range(200):
         agent.step()
     agent.flush()
     buf = agent.buffer
-    idx, k = buf.sample(np.random.default_rng(1), 40)
+    idx, k = buf.sample(np.random.default_rng(1), 40, per_window=per_window)
+    assert idx.shape == (40 // per_window,) and k.shape == (40 // per_window, per_window)
     full = agent.targets(torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx]))
-    want = full[:, torch.arange(len(idx)), torch.from_numpy(k)]
+    want = full[:, torch.arange(len(idx)).repeat_interleave(per_window), torch.from_numpy(k).reshape(-1)]
     torch.testing.assert_close(agent.pair_targets(buf.start[idx], buf.actions[idx], k), want)
 
 
@@ -341,6 +344,7 @@ def test_horizon_power_shapes_the_distribution_of_k(power):
         agent.step()
     buf = agent.buffer
     idx, k = buf.sample(np.random.default_rng(0), 200_000, power)
+    k = k[:, 0]
     assert (k < buf.length[idx]).all() and (k >= 0).all()
     full = buf.length[idx] == 10
     freq = np.bincount(k[full], minlength=10) / full.sum()

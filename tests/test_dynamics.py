@@ -20,7 +20,7 @@ from gsrl.dynamics import (
     lookahead_windows,
     oracle,
     rollout,
-    rollout_to,
+    rollout_prefix,
     split_by_episode,
     train_forward_model,
 )
@@ -211,15 +211,18 @@ class _Unfused:
 
 
 @pytest.mark.parametrize("model", [MountainCarOracle(), _Unfused()], ids=["fused", "network-like"])
-def test_rollout_to_stops_each_row_at_its_own_horizon(model):
-    """rollout_to(start, actions, steps)[i] is the full rollout's prediction after steps[i] steps."""
+def test_rollout_prefix_stops_each_row_at_its_own_horizon(model):
+    """rollout_prefix(start, actions, steps)[i, :steps[i]] is the full rollout's first steps[i] steps."""
     gen = torch.Generator().manual_seed(0)
     low, high = torch.tensor([-1.2, -0.07]), torch.tensor([0.6, 0.07])
     start = (low + (high - low) * torch.rand(64, 2, generator=gen)).double()
     actions = torch.randint(0, 3, (64, 8), generator=gen)
-    steps = torch.randint(1, 9, (64,), generator=gen)
-    want = rollout(MountainCarOracle(), start, actions)[torch.arange(64), steps - 1]
-    torch.testing.assert_close(rollout_to(model, start, actions, steps), want)
+    steps = torch.randint(1, 8, (64,), generator=gen)  # every row stops before the 8 actions run out
+    full = rollout(MountainCarOracle(), start, actions)
+    preds = rollout_prefix(model, start, actions, steps)
+    assert preds.shape == (64, int(steps.max()), 2)
+    for i in range(64):
+        torch.testing.assert_close(preds[i, : steps[i]], full[i, : steps[i]])
 
 
 @pytest.mark.parametrize("tamper", ["obs_dim", "weights"])

@@ -12,6 +12,7 @@ learning_starts: 16
 train_freq: 1
 gradient_steps: 1
 horizon_power: 0.0
+pairs_per_window: 1
 epsilon: 0.02
 explore_hold: 1
 targets: stored
