@@ -26,6 +26,11 @@ VARIANTS: dict[str, tuple[list[str], bool]] = {
         ["adaptation.train_freq=4", "adaptation.batch_size=256"],
         True,
     ),
+    "fused Adam, pairs_per_window=4": (["adaptation.pairs_per_window=4"], True),
+    "fused Adam, pairs_per_window=10 batch_size=60": (
+        ["adaptation.pairs_per_window=10", "adaptation.batch_size=60"],
+        True,
+    ),
 }
 
 

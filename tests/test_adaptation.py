@@ -327,6 +327,19 @@ def test_pair_targets_are_the_full_rollout_at_each_pairs_horizon(per_window):
     torch.testing.assert_close(agent.pair_targets(buf.start[idx], buf.actions[idx], k), want)
 
 
+@pytest.mark.parametrize("targets", ["recompute", "stored"])
+def test_pairs_per_window_trains_on_batch_size_pairs_from_fewer_windows(targets):
+    """pairs_per_window m: ⌈B / m⌉ windows, m pairs inside each, and the update runs on all B pairs."""
+    agent = make_agent(lookahead=6, targets=targets, pairs_per_window=4, batch_size=30)
+    for _ in range(120):
+        agent.step()
+    assert agent.updates > 0 and torch.isfinite(agent.running_loss).all()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(0), 30, per_window=4)
+    assert idx.shape == (8,) and k.shape == (8, 4)  # 32 pairs: the batch rounded up to whole windows
+    assert ((k >= 0) & (k < buf.length[idx, None])).all()
+
+
 def test_exploratory_actions_are_held_for_explore_hold_steps():
     """With ε = 1 every action is random; explore_hold=4 repeats each draw for 4 steps."""
     agent = make_agent("swap_scale", epsilon=1.0, explore_hold=4, learning_starts=10_000)
