@@ -20,17 +20,14 @@ from gsrl.bench import compose
 from gsrl.pipeline import GSRLRun, build, build_policy
 
 VARIANTS: dict[str, tuple[list[str], bool]] = {
+    "the defaults (fused Adam, pairs_per_window=4)": ([], True),
     "PyTorch's default (foreach) Adam": ([], False),
-    "fused Adam (the default)": ([], True),
-    "fused Adam, train_freq=4 batch_size=256": (
-        ["adaptation.train_freq=4", "adaptation.batch_size=256"],
-        True,
-    ),
-    "fused Adam, pairs_per_window=4": (["adaptation.pairs_per_window=4"], True),
-    "fused Adam, pairs_per_window=10 batch_size=60": (
+    "pairs_per_window=1 (one rollout per pair)": (["adaptation.pairs_per_window=1"], True),
+    "pairs_per_window=10 batch_size=60": (
         ["adaptation.pairs_per_window=10", "adaptation.batch_size=60"],
         True,
     ),
+    "train_freq=4 batch_size=256": (["adaptation.train_freq=4", "adaptation.batch_size=256"], True),
 }
 
 

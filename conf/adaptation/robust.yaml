@@ -1,10 +1,11 @@
 # Robust defaults (see README, "Robust recovery"): a population of translators trained side by side,
-# fresh targets recomputed from Polyak-averaged target translators, standardised inputs.
+# fresh targets recomputed from Polyak-averaged target translators, standardised inputs; 4 target
+# pairs per sampled window (16 windows per update, one rollout each) and lr decaying to 1e-4.
 _target_: gsrl.adaptation.AdaptationSettings
 population: 8
 hidden: 128
 lr: 0.003
-lr_final: null
+lr_final: 0.0001
 lr_decay_steps: ${steps}
 batch_size: 64
 buffer_size: 10000
@@ -12,7 +13,7 @@ learning_starts: 200
 train_freq: 1
 gradient_steps: 1
 horizon_power: 0.0
-pairs_per_window: 1
+pairs_per_window: 4
 epsilon: 0.02
 explore_hold: 1
 targets: recompute
