@@ -33,6 +33,10 @@ eval:
   action_tolerance: 0.2   # continuous actions agree when every entry differs by less (Pendulum: 5 % of [-2, 2])
 
 hydra:
+  run:   # microseconds too: two runs started in the same second must not share (and overwrite) a dir
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
   job:
     chdir: false
     config:

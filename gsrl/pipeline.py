@@ -11,11 +11,14 @@ from __future__ import annotations
 import hashlib
 import random
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from filelock import FileLock, Timeout
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
@@ -193,13 +196,35 @@ def build_logger(cfg: DictConfig) -> Any:
     return build(cfg.logger) if cfg.logger else NullLogger()
 
 
+@contextmanager
+def claimed(out: Path) -> Iterator[None]:
+    """Hold ``out`` for one run at a time: two runs in one dir would overwrite each other's files."""
+    lock = FileLock(out / ".gsrl-run.lock")
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise ConfigError(
+            f"hydra.run.dir={str(out)!r} is in use by another gsrl run: give each run its own hydra.run.dir"
+        ) from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
 def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
     """Run one GSRL adaptation (or, ``method=retrain``, one retraining) and return its summary."""
     started = time.perf_counter()
     validate(cfg)
-    method = method_name(cfg)
     hydra_dir, name, group = hydra_context()
     out = writable_dir(output_dir or hydra_dir or ".", "output_dir")
+    with claimed(out):
+        return run_in(cfg, out, name, group, started)
+
+
+def run_in(cfg: DictConfig, out: Path, name: str | None, group: str | None, started: float) -> dict[str, Any]:
+    """The body of :func:`run`, in an output dir this process holds."""
+    method = method_name(cfg)
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     resolved = OmegaConf.to_container(cfg, resolve=True)

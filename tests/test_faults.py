@@ -163,6 +163,34 @@ def test_killed_job_resumes_to_the_same_numbers(launch, tmp_path):
     assert not (killed / CHECKPOINT).exists()
 
 
+def test_a_second_run_in_a_busy_output_dir_is_one_line_and_harms_nothing(launch, tmp_path):
+    """While a run writes to hydra.run.dir, another run there stops in one line; the first finishes intact."""
+    out = tmp_path / "shared"
+    args = [*FAST, "logger=none", "steps=1500", "eval_every=500", f"hydra.run.dir={out}"]
+    first = spawn(tmp_path, *args)
+    deadline = time.monotonic() + 240
+    while not (out / "metrics.csv").exists():  # the first run holds the dir and has started writing
+        assert first.poll() is None, first.stderr.read()[-3000:]
+        assert time.monotonic() < deadline, "the first run never started"
+        time.sleep(0.05)
+    line = one_line_error(launch(*args, "seed=1"))
+    assert "hydra.run.dir=" in line and "in use by another gsrl run" in line
+    assert first.wait(300) == 0, first.stderr.read()[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "finished" and summary["env_steps"] == 1500
+    assert summary["config"]["seed"] == 0  # the second run's seed=1 never reached this dir
+    assert [int(r["env_steps"]) for r in metrics_rows(out)] == [0, 500, 1000, 1500]
+
+
+def test_runs_launched_together_get_their_own_output_dirs(tmp_path):
+    """Two launches at once (often within one second) each write a dir of their own under outputs/."""
+    runs = [spawn(tmp_path, *FAST, "logger=none", "steps=200", f"seed={seed}") for seed in (0, 1)]
+    for proc in runs:
+        assert proc.wait(300) == 0, proc.stderr.read()[-3000:]
+    summaries = [json.loads(p.read_text()) for p in (tmp_path / "outputs").glob("*/*/summary.json")]
+    assert sorted(s["config"]["seed"] for s in summaries) == [0, 1]
+
+
 def test_resume_of_an_ended_run_returns_its_summary(compose_cfg, tmp_path):
     """resume=true where the run already finished (a requeued job): its summary, nothing re-run."""
     cfg = [*RUN_FAST, "steps=100", "eval_every=50", "adaptation.learning_starts=50"]
