@@ -216,15 +216,17 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]
     """Run one GSRL adaptation (or, ``method=retrain``, one retraining) and return its summary."""
     started = time.perf_counter()
     validate(cfg)
+    method = method_name(cfg)  # before the output dir exists: bad input writes nothing
     hydra_dir, name, group = hydra_context()
     out = writable_dir(output_dir or hydra_dir or ".", "output_dir")
     with claimed(out):
-        return run_in(cfg, out, name, group, started)
+        return run_in(cfg, method, out, name, group, started)
 
 
-def run_in(cfg: DictConfig, out: Path, name: str | None, group: str | None, started: float) -> dict[str, Any]:
+def run_in(
+    cfg: DictConfig, method: str, out: Path, name: str | None, group: str | None, started: float
+) -> dict[str, Any]:
     """The body of :func:`run`, in an output dir this process holds."""
-    method = method_name(cfg)
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     resolved = OmegaConf.to_container(cfg, resolve=True)
