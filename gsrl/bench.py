@@ -226,12 +226,16 @@ def policy_override(policy: str) -> list[str]:
 
 
 def compose_and_warm(overrides: list[str]) -> None:
-    """Train/cache the configuration's policy and forward model in this process."""
+    """Train/cache the configuration's policy and forward model in this process, with the jobs'
+    ``threads`` (the default, all cores, made collecting forward-model data 27x slower beside a
+    busy core: 577 vs 15,533 env steps/s)."""
+    import torch
     from hydra.utils import instantiate
 
     from gsrl.pipeline import build_policy, policy_cache_key
 
     cfg = compose(overrides)
+    torch.set_num_threads(cfg.threads)
     policy = build_policy(cfg)
     instantiate(cfg.forward_model)(policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir)
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from gsrl.bench import main, policy_override
+import torch
+
+from gsrl.bench import compose_and_warm, main, policy_override
 
 
 def test_policy_override_source_keeps_each_envs_own_policy():
@@ -29,3 +31,14 @@ def test_tiny_benchmark_reports_what_its_jobs_wrote(tmp_path):
         assert row["final_return"] == summary["final_return"]
         assert row["final_agreement"] == summary["final_agreement"]
         assert summary["config"]["seed"] == seed and summary["env_steps"] == 60
+
+
+def test_warming_the_cache_uses_the_jobs_threads(tmp_path):
+    """The parent builds the caches with ``threads`` torch threads, as its jobs run (not all cores)."""
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        compose_and_warm(["policy=heuristic", "forward_model=oracle", "threads=1", f"cache_dir={tmp_path}"])
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
