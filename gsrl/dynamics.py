@@ -199,7 +199,8 @@ def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> 
 def rollout_prefix(
     model: ForwardModel, start: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
 ) -> torch.Tensor:
-    """Each row's first ``steps`` (1..λ) predictions: (B, max steps, d), zeros past a row's own steps.
+    """Each row's first ``steps`` (1..λ) predictions: (B, max steps, d); entries past a row's own
+    steps are not to be read (zeros from a network, further predictions from a fused rollout).
 
     A fused rollout (the oracle) runs every row to the longest horizon; a network shrinks the batch
     as rows finish, which halves its cost on average for uniformly drawn horizons.
