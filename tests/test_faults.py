@@ -54,13 +54,18 @@ def spawn(tmp_path: Path, *args: str) -> subprocess.Popen:
     )
 
 
-def kill_when(proc: subprocess.Popen, ready, timeout: float = 240) -> None:
-    """SIGKILL ``proc`` as soon as ``ready()`` holds; fail if it ended on its own first."""
+def wait_while_running(proc: subprocess.Popen, ready, timeout: float = 240) -> None:
+    """Return as soon as ``ready()`` holds; fail if ``proc`` ended first or time ran out."""
     deadline = time.monotonic() + timeout
     while not ready():
-        assert proc.poll() is None, f"ended before the kill: {proc.stderr.read()[-3000:]}"
-        assert time.monotonic() < deadline, "timed out waiting to kill"
+        assert proc.poll() is None, f"ended before it was ready: {proc.stderr.read()[-3000:]}"
+        assert time.monotonic() < deadline, "timed out waiting"
         time.sleep(0.01)
+
+
+def kill_when(proc: subprocess.Popen, ready, timeout: float = 240) -> None:
+    """SIGKILL ``proc`` as soon as ``ready()`` holds; fail if it ended on its own first."""
+    wait_while_running(proc, ready, timeout)
     proc.send_signal(signal.SIGKILL)
     proc.wait(30)
     assert proc.returncode == -signal.SIGKILL
@@ -168,11 +173,7 @@ def test_a_second_run_in_a_busy_output_dir_is_one_line_and_harms_nothing(launch,
     out = tmp_path / "shared"
     args = [*FAST, "logger=none", "steps=1500", "eval_every=500", f"hydra.run.dir={out}"]
     first = spawn(tmp_path, *args)
-    deadline = time.monotonic() + 240
-    while not (out / "metrics.csv").exists():  # the first run holds the dir and has started writing
-        assert first.poll() is None, first.stderr.read()[-3000:]
-        assert time.monotonic() < deadline, "the first run never started"
-        time.sleep(0.05)
+    wait_while_running(first, lambda: (out / "metrics.csv").exists())  # it holds the dir, and writes
     line = one_line_error(launch(*args, "seed=1"))
     assert "hydra.run.dir=" in line and "in use by another gsrl run" in line
     assert first.wait(300) == 0, first.stderr.read()[-3000:]
