@@ -223,7 +223,12 @@ class InverseDynamicsRun(TranslatorRun):
         )
         env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
         self.translator = translator_for(
-            cfg.env.id, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
+            cfg.env.id,
+            env.observation_space.shape[0],
+            settings.hidden,
+            1,
+            settings.normalise_input,
+            settings.affine,
         )
         self.normalise = self.translator.to_normalised
         self.agent = InverseDynamicsAdaptation(

@@ -14,14 +14,18 @@ from torch import nn
 
 
 class PopulationMLP(nn.Module):
-    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out)."""
+    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out).
 
-    def __init__(self, members: int, d_in: int, hidden: int, d_out: int):
+    With ``affine`` each member also has a linear path x·A (A starts at zero): the member is then an
+    affine map plus a tanh residual, and far from the data it keeps the affine part's shape."""
+
+    def __init__(self, members: int, d_in: int, hidden: int, d_out: int, affine: bool = False):
         super().__init__()
         self.w1 = nn.Parameter(torch.empty(members, d_in, hidden))
         self.b1 = nn.Parameter(torch.zeros(members, 1, hidden))
         self.w2 = nn.Parameter(torch.empty(members, hidden, d_out))
         self.b2 = nn.Parameter(torch.zeros(members, 1, d_out))
+        self.a = nn.Parameter(torch.zeros(members, d_in, d_out)) if affine else None
         self.reset_members(torch.ones(members, dtype=torch.bool))
 
     @torch.no_grad()
@@ -33,13 +37,22 @@ class PopulationMLP(nn.Module):
                 nn.init.xavier_uniform_(self.w2[p])
                 self.b1[p].zero_()
                 self.b2[p].zero_()
+                if self.a is not None:
+                    self.a[p].zero_()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (N, d_in) shared by all members, or (P, N, d_in) one batch per member."""
         if x.dim() == 2:
             x = x.expand(self.w1.shape[0], *x.shape)
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
-        return torch.baddbmm(self.b2, h, self.w2)
+        out = torch.baddbmm(self.b2, h, self.w2)
+        return out if self.a is None else out.baddbmm_(x, self.a)
+
+    def member(self, x: torch.Tensor, p: int) -> torch.Tensor:
+        """Member p alone on x (N, d_in) -> (N, d_out), without building all P (acting, evaluation)."""
+        h = torch.tanh(torch.addmm(self.b1[p], x, self.w1[p]))
+        out = torch.addmm(self.b2[p], h, self.w2[p])
+        return out if self.a is None else out.addmm_(x, self.a[p])
 
 
 class RunningNorm(nn.Module):
@@ -76,6 +89,7 @@ class Translator(nn.Module):
         hidden: int = 128,
         members: int = 1,
         normalise_input: bool = True,
+        affine: bool = False,
     ):
         super().__init__()
         old_dim = old_low.shape[0]
@@ -84,8 +98,8 @@ class Translator(nn.Module):
         self.input_norm = RunningNorm(new_dim)
         self.register_buffer("centre", (old_high + old_low) / 2)
         self.register_buffer("half_range", (old_high - old_low) / 2)
-        self.mu = PopulationMLP(members, new_dim, hidden, old_dim)
-        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim)
+        self.mu = PopulationMLP(members, new_dim, hidden, old_dim, affine)
+        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim, affine)
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
         """The translator's (and decoder target's) view of o⁺."""
@@ -112,13 +126,12 @@ class Translator(nn.Module):
     @torch.no_grad()
     def translate(self, obs_plus: torch.Tensor, member: int) -> torch.Tensor:
         """One member's translation (N, d) for acting and evaluation, without building all P."""
-        x = self.standardise(obs_plus)
-        mu = self.mu
-        h = torch.tanh(torch.addmm(mu.b1[member], x, mu.w1[member]))
-        return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
+        return self.to_old(self.mu.member(self.standardise(obs_plus), member))
 
 
-def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool) -> Translator:
+def translator_for(
+    env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool, affine: bool = False
+) -> Translator:
     """μ and μ⁻¹ for env_id's old observations, in the normalised units of its spec's old box
     (finite even where gymnasium's own Box is not)."""
     from gsrl.envs import env_spec
@@ -131,4 +144,5 @@ def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normali
         hidden=hidden,
         members=members,
         normalise_input=normalise_input,
+        affine=affine,
     )
