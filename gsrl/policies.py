@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gsrl.cache import cached_artifact
+from gsrl.cache import cached_artifact, preserved_rngs
 from gsrl.config import ConfigError
 
 
@@ -110,7 +110,8 @@ class SB3Policy:
             raise ConfigError(f"policy.path={str(path)!r} is not an SB3 zip file")
         cls = sb3_algorithm(algo)
         try:
-            self.model = cls.load(path, device="cpu")
+            with preserved_rngs():  # load re-seeds python/numpy/torch with the policy's training seed
+                self.model = cls.load(path, device="cpu")
         except Exception as exc:  # SB3 raises many types for a zip of another algorithm
             raise ConfigError(
                 f"policy.path={str(path)!r} cannot be loaded as policy.algo={algo!r} "

@@ -22,6 +22,7 @@ def zips(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("zips")
     DQN("MlpPolicy", gym.make(ENV), device="cpu").save(root / "dqn.zip")
+    DQN("MlpPolicy", gym.make(ENV), device="cpu", seed=7).save(root / "seeded_dqn.zip")
     PPO("MlpPolicy", gym.make(ENV), device="cpu", n_steps=64, batch_size=64).save(root / "ppo.zip")
     DQN("MlpPolicy", gym.make("CartPole-v1"), device="cpu").save(root / "cartpole_dqn.zip")
     (root / "text.zip").write_text("not a zip at all")
@@ -43,6 +44,20 @@ def test_a_saved_dqn_loads_and_acts_greedily(zips):
     actions = policy.act(torch.zeros(5, 2))
     assert actions.shape == (5,) and actions.dtype == torch.int64
     assert policy_actions(policy, torch.zeros(2, 2).numpy()).tolist() == actions[:2].tolist()
+
+
+def test_loading_a_policy_leaves_the_run_seed_alone(zips):
+    """SB3's load re-seeds the global RNGs with the policy's training seed; before the guard every
+    run seed started its translators from the same weights."""
+    import random
+
+    def draws_after_seeding(load: bool) -> tuple[float, float, float]:
+        random.seed(123), np.random.seed(123), torch.manual_seed(123)
+        if load:
+            SB3Policy(zips / "seeded_dqn.zip", "DQN", env_id=ENV)
+        return random.random(), float(np.random.rand()), float(torch.rand(()))
+
+    assert draws_after_seeding(load=True) == draws_after_seeding(load=False)
 
 
 def test_missing_path(zips):
