@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from gsrl.config import ConfigError
 from gsrl.dynamics import ForwardModel, rollout, rollout_prefix
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.translator import PopulationMLP, Translator
@@ -54,6 +55,7 @@ class AdaptationSettings:
     targets: str = "recompute"  # recompute at sampling time | stored at insertion (paper)
     refresh_per_update: int = 0  # with stored targets: recompute this many sampled windows' targets
     target_network: str = "polyak"  # polyak | hard | off
+    gradient: str = "semi"  # semi: targets are constants (paper) | full: also through f^k(μ(o⁺_s))
     tau: float = 0.01
     target_update_every: int = 500  # env steps between hard copies
     normalise_input: bool = True
@@ -146,6 +148,11 @@ class GSRL:
         beta: float,
         seed: int,
     ):
+        if settings.gradient == "full" and not getattr(forward_model, "differentiable", True):
+            raise ConfigError(
+                f"adaptation.gradient='full' needs a differentiable forward model, and "
+                f"{type(forward_model).__name__} is not: use forward_model=learned or gradient=semi"
+            )
         self.env, self.policy, self.forward_model = env, policy, forward_model
         self.translator, self.s = translator, settings
         self.lookahead, self.beta = lookahead, beta
@@ -261,22 +268,26 @@ class GSRL:
         future = rollout(self.forward_model, x0.reshape(members * batch, -1), repeat_rows(actions, members))
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
-    @torch.no_grad()
     def pair_targets(self, start: np.ndarray, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
         """ô_{s+k+1} for sampled pairs only, every member: (P, W·m, d) in normalised old units, for
-        windows (W, ...) and their k (W, m); each window is rolled out once, to its largest k."""
-        tr = self.translator
-        x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, W, d)
-        members, windows = x0.shape[:2]
-        k = torch.from_numpy(k)
-        preds = rollout_prefix(
-            self.forward_model,
-            x0.reshape(members * windows, -1),
-            repeat_rows(torch.from_numpy(actions), members),
-            (k.max(1).values + 1).repeat(members),
-        ).reshape(members, windows, -1, x0.shape[-1])
-        window = torch.arange(windows).repeat_interleave(k.shape[1])
-        return tr.to_normalised(preds[:, window, k.reshape(-1)])
+        windows (W, ...) and their k (W, m); each window is rolled out once, to its largest k.
+
+        With ``gradient: full`` the rollout stays in the graph, so each update moves μ(o⁺_s) too: the
+        consistency residual is minimised from both ends instead of chasing a fixed target."""
+        tr, full = self.translator, self.s.gradient == "full"
+        with torch.set_grad_enabled(full):
+            x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, W, d)
+            members, windows = x0.shape[:2]
+            k = torch.from_numpy(k)
+            preds = rollout_prefix(
+                self.forward_model,
+                x0.reshape(members * windows, -1),
+                repeat_rows(torch.from_numpy(actions), members),
+                (k.max(1).values + 1).repeat(members),
+                differentiable=full,
+            ).reshape(members, windows, -1, x0.shape[-1])
+            window = torch.arange(windows).repeat_interleave(k.shape[1])
+            return tr.to_normalised(preds[:, window, k.reshape(-1)])
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""

@@ -154,6 +154,15 @@ def validate(cfg: DictConfig) -> None:
         ad.target_network,
         f"allowed: {modes}",
     )
+    gradients = ("semi", "full")
+    _require(ad.gradient in gradients, "adaptation.gradient", ad.gradient, f"allowed: {gradients}")
+    if ad.gradient == "full":  # the rollout must start from the online μ, recomputed every update
+        _require(
+            ad.target_network == "off" and ad.targets == "recompute",
+            "adaptation.gradient",
+            ad.gradient,
+            "needs adaptation.target_network=off and adaptation.targets=recompute",
+        )
     _require(0 < ad.tau <= 1, "adaptation.tau", ad.tau, "must be in (0, 1]")
     _require(
         ad.target_update_every >= 1,

@@ -195,18 +195,22 @@ def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> 
     return torch.stack(preds, dim=1)
 
 
-@torch.no_grad()
 def rollout_prefix(
-    model: ForwardModel, start: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
+    model: ForwardModel,
+    start: torch.Tensor,
+    actions: torch.Tensor,
+    steps: torch.Tensor,
+    differentiable: bool = False,
 ) -> torch.Tensor:
     """Each row's first ``steps`` (1..λ) predictions: (B, max steps, d); entries past a row's own
     steps are not to be read (zeros from a network, further predictions from a fused rollout).
 
-    A fused rollout (the oracle) runs every row to the longest horizon; a network shrinks the batch
-    as rows finish, which halves its cost on average for uniformly drawn horizons.
+    A fused rollout (the oracle's, in numpy) runs every row to the longest horizon; a network shrinks
+    the batch as rows finish, which halves its cost on average for uniformly drawn horizons.
+    ``differentiable`` skips the numpy rollout, so gradients reach ``start`` (the caller's grad mode).
     """
     horizon = int(steps.max())
-    if hasattr(model, "rollout"):
+    if hasattr(model, "rollout") and not differentiable:
         return model.rollout(start, actions[:, :horizon])
     order = torch.argsort(steps, descending=True)
     # rows still rolling before step j (rows are sorted by steps, so they are a prefix): slices, no gathers

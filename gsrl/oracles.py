@@ -46,6 +46,8 @@ class MountainCarOracle:
 class NumpyOracle:
     """Torch in and out, numpy float64 inside: these tiny element-wise ops cost ~5x less in numpy."""
 
+    differentiable = False  # no gradient reaches the start state (adaptation.gradient=full needs one)
+
     def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 

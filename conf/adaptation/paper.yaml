@@ -19,6 +19,7 @@ explore_hold: 1
 targets: stored
 refresh_per_update: 0
 target_network: hard
+gradient: semi
 tau: 1.0
 target_update_every: 500
 normalise_input: false

@@ -20,6 +20,7 @@ explore_hold: 1
 targets: recompute
 refresh_per_update: 0
 target_network: polyak
+gradient: semi
 tau: 0.01
 target_update_every: 500
 normalise_input: true
