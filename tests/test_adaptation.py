@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, scale_free_score
+from gsrl.config import ConfigError
 from gsrl.dynamics import MountainCarOracle, rollout
 from gsrl.envs import env_spec, make_env
 from gsrl.perturbations import Identity, Linear
@@ -40,7 +41,9 @@ class Recorder(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, **settings) -> GSRL:
+def make_agent(
+    perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, forward_model=None, **settings
+) -> GSRL:
     env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
     if record:
         env = Recorder(env)
@@ -54,11 +57,12 @@ def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, recor
         hidden=s.hidden,
         members=s.population,
         normalise_input=s.normalise_input,
+        affine=s.affine,
     )
     return GSRL(
         env,
         MountainCarHeuristic(),
-        MountainCarOracle(),
+        forward_model or MountainCarOracle(),
         translator,
         s,
         lookahead,
@@ -178,6 +182,31 @@ def test_targets_use_the_polyak_target_translator():
     x0 = tr.to_old(agent.target_mu(tr.standardise(start).expand(tr.members, -1, -1)))
     expected = tr.to_normalised(rollout(agent.forward_model, x0[1], actions))
     torch.testing.assert_close(agent.targets(start, actions)[1], expected)
+
+
+def test_full_gradient_targets_carry_the_graph_back_to_the_start_translation():
+    """gradient=full: the same targets as the semi-gradient, but differentiable w.r.t. μ(o⁺_s)."""
+    agent = make_agent("swap_scale", lookahead=4, target_network="off", gradient="full")
+    for _ in range(120):
+        agent.step()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(1), 32, per_window=4)
+    full = agent.pair_targets(buf.start[idx], buf.actions[idx], k)
+    agent.s.gradient = "semi"
+    semi = agent.pair_targets(buf.start[idx], buf.actions[idx], k)
+    assert full.requires_grad and not semi.requires_grad
+    torch.testing.assert_close(full.detach(), semi)
+    full.square().sum().backward()
+    assert agent.translator.mu.w1.grad.abs().sum() > 0
+
+
+def test_full_gradient_needs_a_differentiable_forward_model():
+    """A numpy oracle would cut the graph silently: refused in one line naming the key."""
+    from gsrl.oracles import CartPoleOracle
+
+    with pytest.raises(ConfigError, match=r"^adaptation\.gradient='full' needs a differentiable") as info:
+        make_agent(target_network="off", gradient="full", forward_model=CartPoleOracle())
+    assert "\n" not in str(info.value)
 
 
 def test_stored_targets_are_computed_at_insertion():
