@@ -284,7 +284,6 @@ class GSRL:
                 x0.reshape(members * windows, -1),
                 repeat_rows(torch.from_numpy(actions), members),
                 (k.max(1).values + 1).repeat(members),
-                differentiable=full,
             ).reshape(members, windows, -1, x0.shape[-1])
             window = torch.arange(windows).repeat_interleave(k.shape[1])
             return tr.to_normalised(preds[:, window, k.reshape(-1)])

@@ -196,21 +196,17 @@ def rollout(model: ForwardModel, start: torch.Tensor, actions: torch.Tensor) -> 
 
 
 def rollout_prefix(
-    model: ForwardModel,
-    start: torch.Tensor,
-    actions: torch.Tensor,
-    steps: torch.Tensor,
-    differentiable: bool = False,
+    model: ForwardModel, start: torch.Tensor, actions: torch.Tensor, steps: torch.Tensor
 ) -> torch.Tensor:
     """Each row's first ``steps`` (1..λ) predictions: (B, max steps, d); entries past a row's own
     steps are not to be read (zeros from a network, further predictions from a fused rollout).
 
-    A fused rollout (the oracle's, in numpy) runs every row to the longest horizon; a network shrinks
-    the batch as rows finish, which halves its cost on average for uniformly drawn horizons.
-    ``differentiable`` skips the numpy rollout, so gradients reach ``start`` (the caller's grad mode).
+    A fused rollout (the oracle's) runs every row to the longest horizon; a network shrinks the
+    batch as rows finish, which halves its cost on average for uniformly drawn horizons. Gradients
+    reach ``start`` in the caller's grad mode (not through a ``differentiable = False`` oracle).
     """
     horizon = int(steps.max())
-    if hasattr(model, "rollout") and not differentiable:
+    if hasattr(model, "rollout"):
         return model.rollout(start, actions[:, :horizon])
     order = torch.argsort(steps, descending=True)
     # rows still rolling before step j (rows are sorted by steps, so they are a prefix): slices, no gathers

@@ -8,6 +8,7 @@ single RK4 step of dt = 0.2), so that targets differ from the env only by float 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,18 +30,49 @@ class MountainCarOracle:
         return torch.stack([position, velocity], dim=-1)
 
     def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The same equations for λ steps in numpy: ~10x fewer microseconds per tiny op than torch."""
-        position = start[:, 0].numpy().astype(np.float64)
-        velocity = start[:, 1].numpy().astype(np.float64)
-        push = (actions.numpy() - 1) * self.force
+        """The same equations for λ steps in numpy (~10x fewer microseconds per tiny op than torch),
+        differentiable w.r.t. ``start`` through a hand-written backward (adaptation.gradient=full)."""
+        return _MountainCarRollout.apply(start, actions)
+
+
+class _MountainCarRollout(torch.autograd.Function):
+    """MountainCarOracle's λ steps in float64 numpy, with the vector-Jacobian product in numpy too."""
+
+    @staticmethod
+    def forward(ctx: Any, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        f = MountainCarOracle
+        position = start[:, 0].detach().numpy().astype(np.float64)
+        velocity = start[:, 1].detach().numpy().astype(np.float64)
+        push = (actions.numpy() - 1) * f.force
         out = np.empty((*actions.shape, 2), dtype=np.float64)
+        slope = np.empty(actions.shape)  # ∂v'/∂x = 3g·sin(3x) before the clips, per step
+        keep_v = np.empty(actions.shape, dtype=bool)  # velocity inside the speed limit
+        keep_x = np.empty(actions.shape, dtype=bool)  # position inside the box
+        moving = np.empty(actions.shape, dtype=bool)  # velocity not zeroed at the left wall
         for k in range(actions.shape[1]):
-            velocity = velocity + push[:, k] - self.gravity * np.cos(3 * position)
-            np.clip(velocity, -self.max_speed, self.max_speed, out=velocity)
-            position = np.clip(position + velocity, self.min_position, self.max_position)
-            velocity[(position <= self.min_position) & (velocity < 0)] = 0.0
+            slope[:, k] = 3 * f.gravity * np.sin(3 * position)
+            velocity = velocity + push[:, k] - f.gravity * np.cos(3 * position)
+            keep_v[:, k] = np.abs(velocity) <= f.max_speed
+            np.clip(velocity, -f.max_speed, f.max_speed, out=velocity)
+            position = position + velocity
+            keep_x[:, k] = (position >= f.min_position) & (position <= f.max_position)
+            np.clip(position, f.min_position, f.max_position, out=position)
+            moving[:, k] = ~((position <= f.min_position) & (velocity < 0))
+            velocity = velocity * moving[:, k]
             out[:, k, 0], out[:, k, 1] = position, velocity
+        ctx.save_for_backward(*(torch.from_numpy(a) for a in (slope, keep_v, keep_x, moving)))
         return torch.from_numpy(out).to(start.dtype)
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor, None]:
+        slope, keep_v, keep_x, moving = (t.numpy() for t in ctx.saved_tensors)
+        grad = grad_out.numpy().astype(np.float64)
+        g_position, g_velocity = np.zeros(len(grad)), np.zeros(len(grad))
+        for k in reversed(range(grad.shape[1])):  # (g_x, g_v): gradient w.r.t. the state after step k
+            g_position = keep_x[:, k] * (g_position + grad[:, k, 0])
+            g_velocity = keep_v[:, k] * (g_position + moving[:, k] * (g_velocity + grad[:, k, 1]))
+            g_position = g_position + slope[:, k] * g_velocity
+        return torch.from_numpy(np.stack([g_position, g_velocity], 1)).to(grad_out.dtype), None
 
 
 class NumpyOracle:

@@ -1,4 +1,4 @@
-"""True-dynamics oracles of CartPole and Acrobot against gymnasium, and their env specs."""
+"""True-dynamics oracles against gymnasium, their env specs, and the MountainCar rollout's backward."""
 
 from __future__ import annotations
 
@@ -168,3 +168,26 @@ def test_pendulum_heuristic_swings_up():
             total, done = total + reward, terminated or truncated
         returns.append(total)
     assert np.mean(returns) > -400, returns  # a random policy scores about -1200
+
+
+def test_mountain_car_rollout_backward_matches_autograd_through_the_steps():
+    """The numpy rollout's hand-written backward (adaptation.gradient=full) equals autograd through
+    the torch step, at the walls and speed limits too."""
+    f = oracle("MountainCar-v0")
+    g = torch.Generator().manual_seed(0)
+    rows, steps = 2000, 10
+    position = torch.rand(rows, generator=g, dtype=torch.float64) * 1.8 - 1.2
+    velocity = (torch.rand(rows, generator=g, dtype=torch.float64) * 2 - 1) * 0.07
+    start = torch.stack([position, velocity], 1)
+    actions = torch.randint(0, 3, (rows, steps), generator=g)
+    weights = torch.randn(rows, steps, 2, generator=g, dtype=torch.float64)
+    fused = start.clone().requires_grad_(True)
+    (f.rollout(fused, actions) * weights).sum().backward()
+    stepped = start.clone().requires_grad_(True)
+    obs, preds = stepped, []
+    for k in range(steps):
+        obs = f(obs, actions[:, k])
+        preds.append(obs)
+    (torch.stack(preds, 1) * weights).sum().backward()
+    assert (fused.grad == 0).any(dim=1).any() and fused.grad.abs().max() > 1  # walls cut, slopes grow
+    torch.testing.assert_close(fused.grad, stepped.grad, rtol=1e-9, atol=1e-12)
