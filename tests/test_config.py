@@ -177,7 +177,8 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
         ("adaptation.target_network=soft", "adaptation.target_network"),
         ("adaptation.tau=0", "adaptation.tau"),
         ("adaptation.gradient=both", "adaptation.gradient"),
-        ("adaptation.gradient=full", "adaptation.gradient"),  # with the robust preset's Polyak target
+        ("adaptation.target_network=polyak", "adaptation.gradient"),  # the robust preset's gradient=full
+        ("adaptation.targets=stored", "adaptation.gradient"),
         ("adaptation.pairs_per_window=0", "adaptation.pairs_per_window"),
         ("adaptation.explore_hold=0", "adaptation.explore_hold"),
     ],

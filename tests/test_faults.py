@@ -88,9 +88,10 @@ def metrics_rows(out: Path) -> list[dict]:
     "settings",
     [
         {},
+        {"target_network": "off", "gradient": "full", "population": 3},
         {"targets": "stored", "target_network": "hard", "target_update_every": 40, "normalise_input": False},
     ],
-    ids=["recompute-polyak", "stored-hard"],
+    ids=["recompute-polyak", "recompute-full", "stored-hard"],
 )
 def test_loop_continues_from_its_state_dict_exactly(settings):
     """A new loop loaded with another's state (and its env's) then runs exactly as the original goes on."""

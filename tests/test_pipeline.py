@@ -36,10 +36,11 @@ def read_metrics(path):
 
 def test_translator_learns_swap_scale_without_ground_truth(compose_cfg, tmp_path):
     """GSRL with the oracle learns the paper's affine re-encoding within 3000 real steps."""
-    # Measured (seed 2, robust preset, 2f59a5e): grid gt error 0.60 -> 0.16, visited gt error
-    # 0.087 -> 0.091, agreement 0.31 -> 0.96, return -200 -> -121 (source -120). The visited-state
-    # error is already low at step 0 (an untrained translator leaves the car at the bottom of the
-    # valley, near the centre of the box), so "much lower than at step 0" is judged on the grid.
+    # Measured (seed 2, robust preset with gradient=full, 2026-12-15): grid gt error 0.60 -> 0.11,
+    # visited gt error 0.087 -> 0.054, agreement 0.31 -> 0.97, return -200 -> -129 (source -120).
+    # The visited-state error is already low at step 0 (an untrained translator leaves the car at the
+    # bottom of the valley, near the centre of the box), so "much lower than at step 0" is judged on
+    # the grid.
     cfg = compose_cfg(*FAST, "perturbation=swap_scale", "steps=3000", "eval_every=500", "seed=2")
     summary = run(cfg, output_dir=tmp_path / "out")
     rows = read_metrics(tmp_path / "out" / "metrics.csv")

@@ -1,6 +1,7 @@
 # Robust defaults (see README, "Robust recovery"): a population of translators trained side by side,
-# fresh targets recomputed from Polyak-averaged target translators, standardised inputs; 4 target
-# pairs per sampled window (16 windows per update, one rollout each) and lr decaying to 1e-4.
+# fresh targets recomputed every update and differentiated through the forward model's rollout
+# (gradient: full, so no target translator), standardised inputs; 4 target pairs per sampled window
+# (16 windows per update, one rollout each) and lr decaying to 1e-4.
 _target_: gsrl.adaptation.AdaptationSettings
 population: 8
 hidden: 128
@@ -19,8 +20,8 @@ epsilon: 0.02
 explore_hold: 1
 targets: recompute
 refresh_per_update: 0
-target_network: polyak
-gradient: semi
+target_network: "off"   # quoted: a bare off is YAML for false
+gradient: full
 tau: 0.01
 target_update_every: 500
 normalise_input: true
