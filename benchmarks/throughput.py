@@ -20,14 +20,15 @@ from gsrl.bench import compose
 from gsrl.pipeline import GSRLRun, build, build_policy
 
 VARIANTS: dict[str, tuple[list[str], bool]] = {
-    "the defaults (fused Adam, pairs_per_window=4)": ([], True),
-    "PyTorch's default (foreach) Adam": ([], False),
-    "pairs_per_window=1 (one rollout per pair)": (["adaptation.pairs_per_window=1"], True),
-    "pairs_per_window=10 batch_size=60": (
-        ["adaptation.pairs_per_window=10", "adaptation.batch_size=60"],
+    "the defaults (gradient=full, fused Adam, pairs_per_window=4)": ([], True),
+    "gradient=semi with a Polyak target (the defaults before 2026-12-15)": (
+        ["adaptation.gradient=semi", "adaptation.target_network=polyak"],
         True,
     ),
-    "train_freq=4 batch_size=256": (["adaptation.train_freq=4", "adaptation.batch_size=256"], True),
+    "PyTorch's default (foreach) Adam": ([], False),
+    "population=4": (["adaptation.population=4"], True),
+    "train_freq=2": (["adaptation.train_freq=2"], True),
+    "train_freq=4": (["adaptation.train_freq=4"], True),
 }
 
 
