@@ -39,7 +39,6 @@ class AdaptationSettings:
 
     population: int = 1
     hidden: int = 128
-    affine: bool = False  # translator and decoder = affine map + tanh residual (paper: MLP only)
     lr: float = 1e-3
     lr_final: float | None = None  # if set, lr decays linearly to this value over lr_decay_steps
     lr_decay_steps: int = 10_000  # env steps (the robust preset ties it to the run's budget)

@@ -223,12 +223,7 @@ class InverseDynamicsRun(TranslatorRun):
         )
         env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
         self.translator = translator_for(
-            cfg.env.id,
-            env.observation_space.shape[0],
-            settings.hidden,
-            1,
-            settings.normalise_input,
-            settings.affine,
+            cfg.env.id, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
         )
         self.normalise = self.translator.to_normalised
         self.agent = InverseDynamicsAdaptation(

@@ -138,7 +138,6 @@ class GSRLRun(TranslatorRun):
             settings.hidden,
             settings.population,
             settings.normalise_input,
-            settings.affine,
         )
         self.normalise = self.translator.to_normalised
         self.agent = GSRL(

@@ -14,18 +14,14 @@ from torch import nn
 
 
 class PopulationMLP(nn.Module):
-    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out).
+    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out)."""
 
-    With ``affine`` each member also has a linear path x·A (A starts at zero): the member is then an
-    affine map plus a tanh residual, and far from the data it keeps the affine part's shape."""
-
-    def __init__(self, members: int, d_in: int, hidden: int, d_out: int, affine: bool = False):
+    def __init__(self, members: int, d_in: int, hidden: int, d_out: int):
         super().__init__()
         self.w1 = nn.Parameter(torch.empty(members, d_in, hidden))
         self.b1 = nn.Parameter(torch.zeros(members, 1, hidden))
         self.w2 = nn.Parameter(torch.empty(members, hidden, d_out))
         self.b2 = nn.Parameter(torch.zeros(members, 1, d_out))
-        self.a = nn.Parameter(torch.zeros(members, d_in, d_out)) if affine else None
         self.reset_members(torch.ones(members, dtype=torch.bool))
 
     @torch.no_grad()
@@ -37,22 +33,18 @@ class PopulationMLP(nn.Module):
                 nn.init.xavier_uniform_(self.w2[p])
                 self.b1[p].zero_()
                 self.b2[p].zero_()
-                if self.a is not None:
-                    self.a[p].zero_()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (N, d_in) shared by all members, or (P, N, d_in) one batch per member."""
         if x.dim() == 2:
             x = x.expand(self.w1.shape[0], *x.shape)
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
-        out = torch.baddbmm(self.b2, h, self.w2)
-        return out if self.a is None else out.baddbmm_(x, self.a)
+        return torch.baddbmm(self.b2, h, self.w2)
 
     def member(self, x: torch.Tensor, p: int) -> torch.Tensor:
         """Member p alone on x (N, d_in) -> (N, d_out), without building all P (acting, evaluation)."""
         h = torch.tanh(torch.addmm(self.b1[p], x, self.w1[p]))
-        out = torch.addmm(self.b2[p], h, self.w2[p])
-        return out if self.a is None else out.addmm_(x, self.a[p])
+        return torch.addmm(self.b2[p], h, self.w2[p])
 
 
 class RunningNorm(nn.Module):
@@ -89,7 +81,6 @@ class Translator(nn.Module):
         hidden: int = 128,
         members: int = 1,
         normalise_input: bool = True,
-        affine: bool = False,
     ):
         super().__init__()
         old_dim = old_low.shape[0]
@@ -98,8 +89,8 @@ class Translator(nn.Module):
         self.input_norm = RunningNorm(new_dim)
         self.register_buffer("centre", (old_high + old_low) / 2)
         self.register_buffer("half_range", (old_high - old_low) / 2)
-        self.mu = PopulationMLP(members, new_dim, hidden, old_dim, affine)
-        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim, affine)
+        self.mu = PopulationMLP(members, new_dim, hidden, old_dim)
+        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim)
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
         """The translator's (and decoder target's) view of o⁺."""
@@ -129,9 +120,7 @@ class Translator(nn.Module):
         return self.to_old(self.mu.member(self.standardise(obs_plus), member))
 
 
-def translator_for(
-    env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool, affine: bool = False
-) -> Translator:
+def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool) -> Translator:
     """μ and μ⁻¹ for env_id's old observations, in the normalised units of its spec's old box
     (finite even where gymnasium's own Box is not)."""
     from gsrl.envs import env_spec
@@ -144,5 +133,4 @@ def translator_for(
         hidden=hidden,
         members=members,
         normalise_input=normalise_input,
-        affine=affine,
     )

@@ -57,7 +57,6 @@ def make_agent(
         hidden=s.hidden,
         members=s.population,
         normalise_input=s.normalise_input,
-        affine=s.affine,
     )
     return GSRL(
         env,

@@ -3,7 +3,6 @@
 _target_: gsrl.adaptation.AdaptationSettings
 population: 1
 hidden: 128
-affine: false      # true: translator and decoder = affine map + tanh residual (README)
 lr: 0.001
 lr_final: null
 lr_decay_steps: ${steps}

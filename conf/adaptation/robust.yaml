@@ -5,7 +5,6 @@
 _target_: gsrl.adaptation.AdaptationSettings
 population: 8
 hidden: 128
-affine: false
 lr: 0.003
 lr_final: 0.0001
 lr_decay_steps: ${steps}
