@@ -89,6 +89,7 @@ def aggregate(all_summaries: list[dict[str, Any]]) -> dict[str, Any]:
         "ever_recovered": len(steps),
         "median_steps_to_recovery": None if q[1] is None else float(q[1]),
         "median_steps_to_return": median_or_none([s.get("steps_to_return") for s in summaries]),
+        "reached_return": sum(s.get("steps_to_return") is not None for s in summaries),
         "iqr_steps_to_recovery": None if q[0] is None else [float(q[0]), float(q[2])],
         "median_env_steps_per_s": float(np.median([s["env_steps_per_s"] for s in summaries])),
         "median_wall_s": float(np.median([s["wall_s"] for s in summaries])),
@@ -119,6 +120,35 @@ def table(results: dict[str, dict[str, Any]]) -> str:
             f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |"
         )
     return "\n".join(lines)
+
+
+def retrain_ratios(results: dict[str, dict[str, Any]]) -> dict[str, float | None]:
+    """Per GSRL configuration with a retraining twin (same policy): how many times more env steps
+    retraining needed to reach the source return (medians over the seeds that did; None: one never did)."""
+    ratios = {}
+    for name, r in results.items():
+        twin = results.get(name.rsplit("+", 1)[0] + "+retrain")
+        if twin is None or name.endswith("+retrain"):
+            continue
+        gsrl_steps, retrain_steps = r["median_steps_to_return"], twin["median_steps_to_return"]
+        ratios[name] = None if gsrl_steps is None or retrain_steps is None else retrain_steps / gsrl_steps
+    return ratios
+
+
+def ratio_lines(results: dict[str, dict[str, Any]], ratios: dict[str, float | None]) -> list[str]:
+    """One printed line per ratio, with how many seeds of each method reached the source return."""
+    lines = []
+    for name, ratio in ratios.items():
+        twin = results[name.rsplit("+", 1)[0] + "+retrain"]
+        reached = f"({results[name]['reached_return']} vs {twin['reached_return']} seeds reached it)"
+        lines.append(
+            f"{name}: no ratio, a method never reached the source return {reached}"
+            if ratio is None
+            else f"{name}: retraining needed {ratio:.1f}× the env steps to reach the source return "
+            f"(median {twin['median_steps_to_return']:.0f} vs {results[name]['median_steps_to_return']:.0f}; "
+            f"{reached})"
+        )
+    return lines
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -209,10 +239,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "base_overrides": base,
         "total_wall_s": time.perf_counter() - started,
         "results": results,
+        "retrain_ratios": retrain_ratios(results),
         "per_seed": {n: [{k: s.get(k) for k in PER_SEED_KEYS} for s in v] for n, v in summaries.items()},
     }
     (out / "bench.json").write_text(json.dumps(report, indent=2))
     print(table(results))
+    print("\n".join(ratio_lines(results, report["retrain_ratios"])))
     print(
         f"\n{args.seeds} seeds × {len(configs)} configurations in "
         f"{report['total_wall_s']:.0f} s with {args.workers} workers; details: {out / 'bench.json'}"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from gsrl.bench import compose_and_warm, main, policy_override
+from gsrl.bench import compose_and_warm, main, policy_override, ratio_lines, retrain_ratios
 
 
 def test_policy_override_source_keeps_each_envs_own_policy():
@@ -42,3 +42,17 @@ def test_warming_the_cache_uses_the_jobs_threads(tmp_path):
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_retrain_ratio_pairs_each_configuration_with_its_policys_retraining():
+    """retraining's median steps to the source return over GSRL's, per policy; None if one never got there."""
+    results = {
+        "dqn+oracle": {"median_steps_to_return": 500.0, "reached_return": 10},
+        "dqn+learned": {"median_steps_to_return": None, "reached_return": 0},
+        "dqn+retrain": {"median_steps_to_return": 40_000.0, "reached_return": 6},
+        "heuristic+oracle": {"median_steps_to_return": 750.0, "reached_return": 10},
+    }
+    ratios = retrain_ratios(results)
+    assert ratios == {"dqn+oracle": 80.0, "dqn+learned": None}
+    lines = ratio_lines(results, ratios)
+    assert "80.0×" in lines[0] and "10 vs 6 seeds" in lines[0] and "no ratio" in lines[1]
