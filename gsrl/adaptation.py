@@ -23,7 +23,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from gsrl.config import ConfigError
 from gsrl.dynamics import ForwardModel, rollout, rollout_prefix
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.translator import PopulationMLP, Translator
@@ -147,11 +146,6 @@ class GSRL:
         beta: float,
         seed: int,
     ):
-        if settings.gradient == "full" and not getattr(forward_model, "differentiable", True):
-            raise ConfigError(
-                f"adaptation.gradient='full' needs a differentiable forward model, and "
-                f"{type(forward_model).__name__} is not: use forward_model=learned or gradient=semi"
-            )
         self.env, self.policy, self.forward_model = env, policy, forward_model
         self.translator, self.s = translator, settings
         self.lookahead, self.beta = lookahead, beta

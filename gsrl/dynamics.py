@@ -203,7 +203,7 @@ def rollout_prefix(
 
     A fused rollout (the oracle's) runs every row to the longest horizon; a network shrinks the
     batch as rows finish, which halves its cost on average for uniformly drawn horizons. Gradients
-    reach ``start`` in the caller's grad mode (not through a ``differentiable = False`` oracle).
+    reach ``start`` in the caller's grad mode (the oracles' rollouts have their own backward).
     """
     horizon = int(steps.max())
     if hasattr(model, "rollout"):

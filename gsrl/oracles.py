@@ -78,22 +78,53 @@ class _MountainCarRollout(torch.autograd.Function):
 class NumpyOracle:
     """Torch in and out, numpy float64 inside: these tiny element-wise ops cost ~5x less in numpy."""
 
-    differentiable = False  # no gradient reaches the start state (adaptation.gradient=full needs one)
-
     def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def jacobian(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """∂step/∂obs (B, d, d) by central differences in float64 (2d batched steps): one generic
+        backward for every numpy oracle, accurate to ~1e-8 away from the clips."""
+        h = 1e-6 * np.maximum(1.0, np.abs(obs))  # (B, d)
+        jac = np.empty((*obs.shape, obs.shape[-1]))
+        for i in range(obs.shape[-1]):
+            delta = np.zeros_like(obs)
+            delta[:, i] = h[:, i]
+            plus, minus = self.step(obs + delta, action), self.step(obs - delta, action)
+            jac[:, :, i] = (plus - minus) / (2 * h[:, i, None])
+        return jac
 
     def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out = self.step(obs.detach().numpy().astype(np.float64), action.numpy())
         return torch.from_numpy(out).to(obs.dtype)
 
     def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """λ steps from ``start`` (B, d) through ``actions`` (B, λ): (B, λ, d)."""
-        obs, acts = start.numpy().astype(np.float64), actions.numpy()
+        """λ steps from ``start`` (B, d) through ``actions`` (B, λ): (B, λ, d), differentiable w.r.t.
+        ``start`` (adaptation.gradient=full) through the steps' Jacobians."""
+        return _NumpyRollout.apply(start, actions, self)
+
+
+class _NumpyRollout(torch.autograd.Function):
+    """A numpy oracle's λ steps; the Jacobians are only computed when ``start`` needs a gradient."""
+
+    @staticmethod
+    def forward(ctx: Any, start: torch.Tensor, actions: torch.Tensor, oracle: NumpyOracle) -> torch.Tensor:
+        obs, acts = start.detach().numpy().astype(np.float64), actions.numpy()
         out = np.empty((*acts.shape[:2], obs.shape[-1]))
+        jacobians = []
         for k in range(acts.shape[1]):
-            obs = out[:, k] = self.step(obs, acts[:, k])
+            if ctx.needs_input_grad[0]:
+                jacobians.append(oracle.jacobian(obs, acts[:, k]))
+            obs = out[:, k] = oracle.step(obs, acts[:, k])
+        ctx.jacobians = jacobians
         return torch.from_numpy(out).to(start.dtype)
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        grad = grad_out.numpy().astype(np.float64)
+        g = np.zeros(grad.shape[::2])  # gradient w.r.t. the state after step k: (B, d)
+        for k in reversed(range(grad.shape[1])):
+            g = np.einsum("bi,bij->bj", g + grad[:, k], ctx.jacobians[k])
+        return torch.from_numpy(g).to(grad_out.dtype), None, None
 
 
 class CartPoleOracle(NumpyOracle):

@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, scale_free_score
-from gsrl.config import ConfigError
 from gsrl.dynamics import MountainCarOracle, rollout
 from gsrl.envs import env_spec, make_env
 from gsrl.perturbations import Identity, Linear
@@ -41,9 +40,7 @@ class Recorder(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_agent(
-    perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, forward_model=None, **settings
-) -> GSRL:
+def make_agent(perturbation="identity", lookahead=5, max_steps=30, seed=0, record=False, **settings) -> GSRL:
     env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
     if record:
         env = Recorder(env)
@@ -61,7 +58,7 @@ def make_agent(
     return GSRL(
         env,
         MountainCarHeuristic(),
-        forward_model or MountainCarOracle(),
+        MountainCarOracle(),
         translator,
         s,
         lookahead,
@@ -197,15 +194,6 @@ def test_full_gradient_targets_carry_the_graph_back_to_the_start_translation():
     torch.testing.assert_close(full.detach(), semi)
     full.square().sum().backward()
     assert agent.translator.mu.w1.grad.abs().sum() > 0
-
-
-def test_full_gradient_needs_a_differentiable_forward_model():
-    """A numpy oracle would cut the graph silently: refused in one line naming the key."""
-    from gsrl.oracles import CartPoleOracle
-
-    with pytest.raises(ConfigError, match=r"^adaptation\.gradient='full' needs a differentiable") as info:
-        make_agent(target_network="off", gradient="full", forward_model=CartPoleOracle())
-    assert "\n" not in str(info.value)
 
 
 def test_stored_targets_are_computed_at_insertion():

@@ -191,3 +191,20 @@ def test_mountain_car_rollout_backward_matches_autograd_through_the_steps():
     (torch.stack(preds, 1) * weights).sum().backward()
     assert (fused.grad == 0).any(dim=1).any() and fused.grad.abs().max() > 1  # walls cut, slopes grow
     torch.testing.assert_close(fused.grad, stepped.grad, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Acrobot-v1", "Pendulum-v1"])
+def test_numpy_oracle_rollouts_are_differentiable(env_id):
+    """gradient=full through a numpy oracle: the finite-difference Jacobians' backward passes
+    torch.autograd.gradcheck against the rollout itself, on states inside the box."""
+    f = oracle(env_id)
+    spec = env_spec(env_id)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(spec.state_low, spec.state_high, (6, len(spec.state_low))) * 0.5
+    start = torch.tensor(spec.observe(states), dtype=torch.float64, requires_grad=True)
+    space = make_env(env_id).action_space
+    if isinstance(space, gym.spaces.Discrete):
+        actions = torch.as_tensor(rng.integers(space.n, size=(6, 4)))
+    else:
+        actions = torch.as_tensor(rng.uniform(-1.0, 1.0, (6, 4, 1)))
+    assert torch.autograd.gradcheck(lambda s: f.rollout(s, actions), (start,), eps=1e-6, atol=1e-5)
