@@ -4,9 +4,11 @@ Every real step t: translate o⁺_t with the acting member, act a_t = π(μ(o⁺
 o⁺_{t+1}. A *window* (o⁺_s, a_s..a_{s+λ-1}, o⁺_{s+1}..o⁺_{s+λ}) is stored once its λ steps are known
 (or the episode ends, with the remaining steps masked: targets never cross an episode boundary).
 Targets ô_{s+k} = f^k(μ̄(o⁺_s), a_s..a_{s+k-1}) come from one batched rollout of the forward model from
-the target translator μ̄; μ is trained so that μ(o⁺_{s+k}) ≈ ô_{s+k} (Huber), plus β × the
-decoder's reconstruction of o⁺_{s+k} (equation 9). The loop only ever sees o⁺, its own actions and
-the forward model: no reward, no hidden state, no old observation.
+the target translator μ̄ (``gradient: semi``, the paper's), or from μ itself with the gradient flowing
+back through the rollout (``gradient: full``, the robust default); μ is trained so that
+μ(o⁺_{s+k}) ≈ ô_{s+k} (Huber), plus β × the decoder's reconstruction of o⁺_{s+k} (equation 9).
+The loop only ever sees o⁺, its own actions and the forward model: no reward, no hidden state, no
+old observation.
 """
 
 from __future__ import annotations
