@@ -140,9 +140,9 @@ def ratio_lines(results: dict[str, dict[str, Any]], ratios: dict[str, float | No
     lines = []
     for name, ratio in ratios.items():
         twin = results[name.rsplit("+", 1)[0] + "+retrain"]
-        reached = f"({results[name]['reached_return']} vs {twin['reached_return']} seeds reached it)"
+        reached = f"{results[name]['reached_return']} vs {twin['reached_return']} seeds reached it"
         lines.append(
-            f"{name}: no ratio, a method never reached the source return {reached}"
+            f"{name}: no ratio, a method never reached the source return ({reached})"
             if ratio is None
             else f"{name}: retraining needed {ratio:.1f}× the env steps to reach the source return "
             f"(median {twin['median_steps_to_return']:.0f} vs {results[name]['median_steps_to_return']:.0f}; "
