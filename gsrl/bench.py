@@ -122,12 +122,17 @@ def table(results: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def retrain_twin(name: str) -> str:
+    """The retraining configuration of a GSRL configuration's policy: ``dqn+learned`` -> ``dqn+retrain``."""
+    return name.rsplit("+", 1)[0] + "+retrain"
+
+
 def retrain_ratios(results: dict[str, dict[str, Any]]) -> dict[str, float | None]:
     """Per GSRL configuration with a retraining twin (same policy): how many times more env steps
     retraining needed to reach the source return (medians over the seeds that did; None: one never did)."""
     ratios = {}
     for name, r in results.items():
-        twin = results.get(name.rsplit("+", 1)[0] + "+retrain")
+        twin = results.get(retrain_twin(name))
         if twin is None or name.endswith("+retrain"):
             continue
         gsrl_steps, retrain_steps = r["median_steps_to_return"], twin["median_steps_to_return"]
@@ -139,7 +144,7 @@ def ratio_lines(results: dict[str, dict[str, Any]], ratios: dict[str, float | No
     """One printed line per ratio, with how many seeds of each method reached the source return."""
     lines = []
     for name, ratio in ratios.items():
-        twin = results[name.rsplit("+", 1)[0] + "+retrain"]
+        twin = results[retrain_twin(name)]
         reached = f"{results[name]['reached_return']} vs {twin['reached_return']} seeds reached it"
         lines.append(
             f"{name}: no ratio, a method never reached the source return ({reached})"

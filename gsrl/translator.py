@@ -41,11 +41,6 @@ class PopulationMLP(nn.Module):
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
         return torch.baddbmm(self.b2, h, self.w2)
 
-    def member(self, x: torch.Tensor, p: int) -> torch.Tensor:
-        """Member p alone on x (N, d_in) -> (N, d_out), without building all P (acting, evaluation)."""
-        h = torch.tanh(torch.addmm(self.b1[p], x, self.w1[p]))
-        return torch.addmm(self.b2[p], h, self.w2[p])
-
 
 class RunningNorm(nn.Module):
     """Running mean/variance of o⁺ (Chan's parallel update), to standardise the translator input."""
@@ -117,7 +112,10 @@ class Translator(nn.Module):
     @torch.no_grad()
     def translate(self, obs_plus: torch.Tensor, member: int) -> torch.Tensor:
         """One member's translation (N, d) for acting and evaluation, without building all P."""
-        return self.to_old(self.mu.member(self.standardise(obs_plus), member))
+        x = self.standardise(obs_plus)
+        mu = self.mu
+        h = torch.tanh(torch.addmm(mu.b1[member], x, mu.w1[member]))
+        return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
 
 
 def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool) -> Translator:
