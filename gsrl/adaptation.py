@@ -65,8 +65,6 @@ class AdaptationSettings:
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
-    prune_after: int = 0  # env step at which the population is cut to its prune_to lowest-loss members (0: never)
-    prune_to: int = 1  # members kept (the acting one among them); the rest stop being trained or rolled out
 
 
 class WindowBuffer:
@@ -177,7 +175,6 @@ class GSRL:
         self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         self.running_loss = torch.full((members,), float("inf"))
         self.member_age = torch.zeros(members, dtype=torch.long)
-        self.live: torch.Tensor | None = None  # indices of the members still trained (None: all)
         self.restarts = 0
         self.explore_action, self.explore_left = 0, 0
         self.selected = 0
@@ -225,8 +222,6 @@ class GSRL:
             self._new_episode(obs)
         if self.s.target_network == "hard" and self.env_steps % self.s.target_update_every == 0:
             self.target_mu.load_state_dict(self.translator.mu.state_dict())
-        if self.s.prune_after and self.env_steps == self.s.prune_after:
-            self._prune()
         if self.env_steps % self.s.train_freq == 0:
             self.flush()
             if self.buffer.size >= self.s.learning_starts:
@@ -276,7 +271,7 @@ class GSRL:
         consistency residual is minimised from both ends instead of chasing a fixed target."""
         tr, full = self.translator, self.s.gradient == "full"
         with torch.set_grad_enabled(full):
-            x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start)), self.live))  # (P, W, d)
+            x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, W, d)
             members, windows = x0.shape[:2]
             k = torch.from_numpy(k)
             preds = rollout_prefix(
@@ -299,12 +294,11 @@ class GSRL:
         else:
             self._refresh(idx[: self.s.refresh_per_update])
             target = torch.from_numpy(buf.targets[pair_idx, :, pair_k]).transpose(0, 1)  # (P, B, d)
-            target = target if self.live is None else target[self.live]
-        y = tr.encode(obs_plus, self.live)  # (P, B, d), P: the live members
+        y = tr.encode(obs_plus)  # (P, B, d)
         d = self.s.huber_delta
         per_dim = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean(1)  # (P, d)
         trans = per_dim.mean(1)
-        recon = tr.decode(y, self.live)
+        recon = tr.decode(y)
         rec = nn.functional.huber_loss(
             recon, tr.standardise(obs_plus).expand_as(recon), delta=d, reduction="none"
         ).mean((1, 2))
@@ -326,11 +320,11 @@ class GSRL:
         if self.s.scale_free_selection:
             total = scale_free_score(per_dim.detach(), y.detach(), rec.detach(), self.beta)
         self._select(total)
-        at = self.selected if self.live is None else int((self.live == self.selected).nonzero())
+        trans, rec = trans.detach(), rec.detach()
         self.last_losses = {
-            "loss/translation": float(trans[at]),
-            "loss/reconstruction": float(rec[at]),
-            "loss/total": float(total[at]),
+            "loss/translation": float(trans[self.selected]),
+            "loss/reconstruction": float(rec[self.selected]),
+            "loss/total": float(total[self.selected]),
         }
 
     def _refresh(self, idx: np.ndarray) -> None:
@@ -341,36 +335,22 @@ class GSRL:
             buf.targets[idx] = fresh.transpose(0, 1).numpy()
 
     def _select(self, total: torch.Tensor) -> None:
-        """Act with the member whose running self-supervised loss is lowest (with hysteresis);
-        ``total`` holds the live members' losses (pruned members keep an infinite running loss)."""
+        """Act with the member whose running self-supervised loss is lowest (with hysteresis)."""
         a = self.s.selection_ema
-        live = slice(None) if self.live is None else self.live
-        running = self.running_loss[live]
-        self.running_loss[live] = torch.where(torch.isinf(running), total, (1 - a) * running + a * total)
-        self.member_age[live] += 1
+        fresh = torch.isinf(self.running_loss)
+        self.running_loss = torch.where(fresh, total, (1 - a) * self.running_loss + a * total)
+        self.member_age += 1
         best = int(torch.argmin(self.running_loss))
         if self.running_loss[best] < (1 - self.s.selection_margin) * self.running_loss[self.selected]:
             self.selected = best
         if self.s.reinit_ratio > 0:
             self._restart_stuck()
 
-    def _prune(self) -> None:
-        """Keep training only the acting member and the next lowest running losses: once one member
-        has clearly won, the others' rollouts are most of an update's cost (the learned f's)."""
-        order = [m for m in torch.argsort(self.running_loss).tolist() if m != self.selected]
-        keep = sorted([self.selected, *order[: self.s.prune_to - 1]])
-        self.live = torch.tensor(keep)
-        dropped = torch.ones(len(self.running_loss), dtype=torch.bool)
-        dropped[self.live] = False
-        self.running_loss[dropped] = float("inf")
-
     def _restart_stuck(self) -> None:
         """Give members stuck far above the best loss a fresh start (judged by own losses only)."""
         best = self.running_loss.min()
         stuck = (self.running_loss > self.s.reinit_ratio * best) & (self.member_age >= self.s.reinit_patience)
         stuck[self.selected] = False
-        if self.live is not None:  # pruned members are gone, not stuck
-            stuck &= torch.isin(torch.arange(len(stuck)), self.live)
         if not stuck.any():
             return
         tr = self.translator
@@ -398,7 +378,6 @@ class GSRL:
         "last_losses",
         "explore_action",
         "explore_left",
-        "live",
     )
 
     def state_dict(self) -> dict[str, Any]:

@@ -134,10 +134,6 @@ def validate(cfg: DictConfig) -> None:
     _require(tolerance_ok, "eval.action_tolerance", cfg.eval.action_tolerance, "must be a number > 0")
     ad = cfg.adaptation
     _require(ad.population >= 1, "adaptation.population", ad.population, "must be >= 1")
-    prune_ok = _is_int(ad.prune_after) and ad.prune_after >= 0
-    _require(prune_ok, "adaptation.prune_after", ad.prune_after, "must be an integer >= 0 (0: never)")
-    prune_to_ok = _is_int(ad.prune_to) and 1 <= ad.prune_to <= ad.population
-    _require(prune_to_ok, "adaptation.prune_to", ad.prune_to, f"must be an integer in [1, population={ad.population}]")
     _require(ad.lr > 0, "adaptation.lr", ad.lr, "must be > 0")
     _require(ad.batch_size >= 1, "adaptation.batch_size", ad.batch_size, "must be >= 1")
     _require(ad.buffer_size >= 1, "adaptation.buffer_size", ad.buffer_size, "must be >= 1")

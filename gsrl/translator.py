@@ -34,16 +34,12 @@ class PopulationMLP(nn.Module):
                 self.b1[p].zero_()
                 self.b2[p].zero_()
 
-    def forward(self, x: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
-        """x: (N, d_in) shared by the members, or (M, N, d_in) one batch per member; ``members``
-        (indices) evaluates only those M, e.g. the ones a pruned population keeps training."""
-        w1, b1, w2, b2 = self.w1, self.b1, self.w2, self.b2
-        if members is not None:
-            w1, b1, w2, b2 = w1[members], b1[members], w2[members], b2[members]
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (N, d_in) shared by all members, or (P, N, d_in) one batch per member."""
         if x.dim() == 2:
-            x = x.expand(w1.shape[0], *x.shape)
-        h = torch.tanh(torch.baddbmm(b1, x, w1))
-        return torch.baddbmm(b2, h, w2)
+            x = x.expand(self.w1.shape[0], *x.shape)
+        h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
+        return torch.baddbmm(self.b2, h, self.w2)
 
 
 class RunningNorm(nn.Module):
@@ -95,13 +91,13 @@ class Translator(nn.Module):
         """The translator's (and decoder target's) view of o⁺."""
         return self.input_norm(obs_plus) if self.normalise_input else obs_plus
 
-    def encode(self, obs_plus: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
-        """μ in normalised old units: (N, d⁺) or (P, N, d⁺) -> (P, N, d) (or only ``members``)."""
-        return self.mu(self.standardise(obs_plus), members)
+    def encode(self, obs_plus: torch.Tensor) -> torch.Tensor:
+        """μ in normalised old units: (N, d⁺) or (P, N, d⁺) -> (P, N, d)."""
+        return self.mu(self.standardise(obs_plus))
 
-    def decode(self, y: torch.Tensor, members: torch.Tensor | None = None) -> torch.Tensor:
+    def decode(self, y: torch.Tensor) -> torch.Tensor:
         """μ⁻¹ from normalised old units back to standardised o⁺."""
-        return self.mu_inv(y, members)
+        return self.mu_inv(y)
 
     def to_old(self, y: torch.Tensor) -> torch.Tensor:
         return self.centre + self.half_range * y

@@ -28,5 +28,3 @@ scale_free_selection: false
 selection_margin: 0.1
 reinit_ratio: 0.0
 reinit_patience: 1000
-prune_after: 0
-prune_to: 1

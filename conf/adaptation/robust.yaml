@@ -30,5 +30,3 @@ scale_free_selection: true
 selection_margin: 0.1
 reinit_ratio: 2.0
 reinit_patience: 1000
-prune_after: 0
-prune_to: 1
