@@ -74,6 +74,7 @@ class LearnedForwardModel(TransitionMLP):
     def __init__(self, obs_dim: int, n_actions: int, hidden: int = 256, layers: int = 3, action_dim: int = 0):
         super().__init__(obs_dim, obs_dim + (n_actions or action_dim), obs_dim, hidden, layers)
         self.n_actions = n_actions
+        self.folded: tuple | None = None  # the rollout form, see fold()
 
     def normalised_delta(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The net's Δo code, computed in the net's own dtype (see :func:`learned`'s ``dtype``)."""
@@ -86,7 +87,38 @@ class LearnedForwardModel(TransitionMLP):
         return self.net(torch.cat([x, code], dim=-1).to(net_dtype)).to(obs.dtype)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return obs + self.normalised_delta(obs, action) * self.delta_std + self.delta_mean
+        if self.folded is None:
+            return obs + self.normalised_delta(obs, action) * self.delta_std + self.delta_mean
+        obs_w, act_w, bias, hidden, out_w, out_b = self.folded
+        if self.n_actions:  # act_w holds bias + the action's column of the first layer, per action
+            pre = torch.addmm(act_w[action.long()], obs, obs_w)
+        else:
+            pre = torch.addmm(torch.addmm(bias, action.reshape(len(obs), -1).to(obs.dtype), act_w), obs, obs_w)
+        h = torch.relu(pre)
+        for w, b in hidden:
+            h = torch.relu(torch.addmm(b, h.to(w.dtype), w))
+        return obs + torch.addmm(out_b, h.to(obs.dtype), out_w)
+
+    @torch.no_grad()
+    def fold(self) -> LearnedForwardModel:
+        """Fold the o and Δo normalisation and the one-hot code into the first and last layers: a
+        rollout step becomes its matmuls and ReLUs, 9 ops instead of 16, and at rollout batch sizes
+        each op's overhead is a large part of its cost. The folded layers stay in float32 (raw o
+        and Δo's offset would lose digits in bfloat16); the hidden ones run in the net's dtype."""
+        linears = [m for m in self.net if isinstance(m, nn.Linear)]
+        if len(linears) < 2:
+            return self
+        d = self.obs_mean.shape[0]
+        w, b = linears[0].weight.float(), linears[0].bias.float()
+        obs_w = w[:, :d] / self.obs_std
+        bias = b - obs_w @ self.obs_mean
+        act_w = (bias + w[:, d:].T) if self.n_actions else w[:, d:].T
+        last_w = linears[-1].weight.float() * self.delta_std[:, None]
+        last_b = linears[-1].bias.float() * self.delta_std + self.delta_mean
+        hidden = tuple((m.weight.T.contiguous(), m.bias) for m in linears[1:-1])
+        first = (obs_w.T.contiguous(), act_w.contiguous(), bias)
+        self.folded = (*first, hidden, last_w.T.contiguous(), last_b)
+        return self
 
 
 @dataclass
@@ -283,7 +315,7 @@ def learned(
     model = LearnedForwardModel(want[0], policy.n_actions, hidden, layers, want[1])
     load_cached_weights(model, blob["state_dict"], found, want, path, cache_dir, env_id)
     model.net.to(INFERENCE_DTYPES[dtype])
-    return model.eval().requires_grad_(False)
+    return model.eval().requires_grad_(False).fold()
 
 
 def load_cached_weights(

@@ -163,10 +163,31 @@ def test_learned_forward_model_beats_no_change_baseline():
     assert not model.training and not any(p.requires_grad for p in model.parameters())
     fast = copy.deepcopy(model)
     fast.net.to(torch.bfloat16)  # forward_model.dtype=bfloat16: only the run-time precision changes
+    fast.fold()  # as learned() runs it
     fast_errors = forward_model_errors(fast, hold, 5, HALF_RANGE)
     # measured on the 50k-step cached model: λ = 10 RMSE 0.01683 -> 0.01695 (+0.7 %)
     assert fast_errors["forward_model/lookahead_rmse"] < 1.05 * errors["forward_model/lookahead_rmse"]
     assert fast_errors["forward_model/lookahead_rmse"] != errors["forward_model/lookahead_rmse"]
+
+
+@pytest.mark.parametrize("n_actions, action_dim", [(3, 0), (0, 2)], ids=["one-hot", "continuous"])
+def test_folded_forward_model_is_the_same_function(n_actions, action_dim):
+    """fold() moves the normalisations and the action code into the weights: the same predictions and
+    the same gradient w.r.t. the observation (gradient=full backpropagates through it)."""
+    torch.manual_seed(0)
+    model = LearnedForwardModel(3, n_actions, hidden=16, layers=2, action_dim=action_dim)
+    model.set_normalisation(torch.randn(100, 3) * 2 + 1, torch.randn(100, 3) * 0.1)
+    model.eval().requires_grad_(False)
+    obs = torch.randn(50, 3, requires_grad=True)
+    action = torch.randint(0, 3, (50,)) if n_actions else torch.randn(50, 2)
+    plain = model(obs, action)
+    (plain_grad,) = torch.autograd.grad(plain.pow(2).sum(), obs)
+    model.fold()
+    folded = model(obs, action)
+    (folded_grad,) = torch.autograd.grad(folded.pow(2).sum(), obs)
+    assert model.folded is not None
+    torch.testing.assert_close(folded, plain, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(folded_grad, plain_grad, rtol=1e-5, atol=1e-6)
 
 
 def test_learned_forward_model_is_cached(tmp_path):
@@ -189,7 +210,7 @@ def test_learned_forward_model_is_cached(tmp_path):
     for key, value in first.state_dict().items():
         torch.testing.assert_close(second.state_dict()[key], value)
     obs = torch.tensor([[-0.5, 0.01]])
-    assert torch.isfinite(second(obs, torch.tensor([2]))).all()
+    assert torch.isfinite(second(obs, torch.tensor([2]))).all() and second.folded is not None
     fast = learned(ENV, policy, **kwargs, dtype="bfloat16")  # the same cache entry, run in bf16
     assert fast.net[0].weight.dtype == torch.bfloat16 and fast(obs, torch.tensor([2])).dtype == torch.float32
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 1
