@@ -93,7 +93,8 @@ class LearnedForwardModel(TransitionMLP):
         if self.n_actions:  # act_w holds bias + the action's column of the first layer, per action
             pre = torch.addmm(act_w[action.long()], obs, obs_w)
         else:
-            pre = torch.addmm(torch.addmm(bias, action.reshape(len(obs), -1).to(obs.dtype), act_w), obs, obs_w)
+            code = action.reshape(len(obs), -1).to(obs.dtype)
+            pre = torch.addmm(torch.addmm(bias, code, act_w), obs, obs_w)
         h = torch.relu(pre)
         for w, b in hidden:
             h = torch.relu(torch.addmm(b, h.to(w.dtype), w))
