@@ -41,45 +41,37 @@ class _MountainCarRollout(torch.autograd.Function):
     @staticmethod
     def forward(ctx: Any, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         f = MountainCarOracle
-        steps, batch = actions.shape[1], actions.shape[0]
         position = start[:, 0].detach().numpy().astype(np.float64)
         velocity = start[:, 1].detach().numpy().astype(np.float64)
-        push = (actions.numpy().T - 1) * f.force  # (λ, B): every per-step array below is a contiguous row
-        out = np.empty((steps, 2, batch))
-        slope = np.empty((steps, batch))  # ∂v'/∂x = 3g·sin(3x) before the clips, per step
-        keep_v = np.empty((steps, batch), dtype=bool)  # velocity inside the speed limit
-        keep_x = np.empty((steps, batch), dtype=bool)  # position inside the box
-        moving = np.empty((steps, batch), dtype=bool)  # velocity not zeroed at the left wall
-        angle, scratch = np.empty(batch), np.empty(batch)
-        for k in range(steps):
-            np.multiply(position, 3, out=angle)
-            np.sin(angle, out=slope[k])
-            slope[k] *= 3 * f.gravity
-            np.cos(angle, out=scratch)
-            scratch *= f.gravity
-            velocity = velocity + push[k]
-            velocity -= scratch
-            np.less_equal(np.abs(velocity, out=scratch), f.max_speed, out=keep_v[k])
+        push = (actions.numpy() - 1) * f.force
+        out = np.empty((*actions.shape, 2), dtype=np.float64)
+        slope = np.empty(actions.shape)  # ∂v'/∂x = 3g·sin(3x) before the clips, per step
+        keep_v = np.empty(actions.shape, dtype=bool)  # velocity inside the speed limit
+        keep_x = np.empty(actions.shape, dtype=bool)  # position inside the box
+        moving = np.empty(actions.shape, dtype=bool)  # velocity not zeroed at the left wall
+        for k in range(actions.shape[1]):
+            slope[:, k] = 3 * f.gravity * np.sin(3 * position)
+            velocity = velocity + push[:, k] - f.gravity * np.cos(3 * position)
+            keep_v[:, k] = np.abs(velocity) <= f.max_speed
             np.clip(velocity, -f.max_speed, f.max_speed, out=velocity)
             position = position + velocity
-            np.clip(position, f.min_position, f.max_position, out=out[k, 0])
-            np.equal(out[k, 0], position, out=keep_x[k])
-            np.greater(out[k, 0], f.min_position, out=moving[k])
-            moving[k] |= velocity >= 0
-            np.multiply(velocity, moving[k], out=out[k, 1])
-            position, velocity = out[k, 0], out[k, 1]
+            keep_x[:, k] = (position >= f.min_position) & (position <= f.max_position)
+            np.clip(position, f.min_position, f.max_position, out=position)
+            moving[:, k] = ~((position <= f.min_position) & (velocity < 0))
+            velocity = velocity * moving[:, k]
+            out[:, k, 0], out[:, k, 1] = position, velocity
         ctx.save_for_backward(*(torch.from_numpy(a) for a in (slope, keep_v, keep_x, moving)))
-        return torch.from_numpy(out.transpose(2, 0, 1)).to(start.dtype)
+        return torch.from_numpy(out).to(start.dtype)
 
     @staticmethod
     def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor, None]:
         slope, keep_v, keep_x, moving = (t.numpy() for t in ctx.saved_tensors)
-        grad = np.ascontiguousarray(grad_out.numpy().transpose(1, 2, 0), dtype=np.float64)  # (λ, 2, B)
-        g_position, g_velocity = np.zeros(grad.shape[2]), np.zeros(grad.shape[2])
-        for k in reversed(range(grad.shape[0])):  # (g_x, g_v): gradient w.r.t. the state after step k
-            g_position = keep_x[k] * (g_position + grad[k, 0])
-            g_velocity = keep_v[k] * (g_position + moving[k] * (g_velocity + grad[k, 1]))
-            g_position = g_position + slope[k] * g_velocity
+        grad = grad_out.numpy().astype(np.float64)
+        g_position, g_velocity = np.zeros(len(grad)), np.zeros(len(grad))
+        for k in reversed(range(grad.shape[1])):  # (g_x, g_v): gradient w.r.t. the state after step k
+            g_position = keep_x[:, k] * (g_position + grad[:, k, 0])
+            g_velocity = keep_v[:, k] * (g_position + moving[:, k] * (g_velocity + grad[:, k, 1]))
+            g_position = g_position + slope[:, k] * g_velocity
         return torch.from_numpy(np.stack([g_position, g_velocity], 1)).to(grad_out.dtype), None
 
 
