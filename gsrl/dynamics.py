@@ -290,8 +290,9 @@ def learned(
     dtype: str = "float32",
 ) -> LearnedForwardModel:
     """The cached learned forward model for this exact configuration, trained on first use (in
-    float32); ``dtype`` is the precision its net then runs in (bfloat16: the targets' rollouts are
-    about 2x faster on CPUs with bf16 matrix units, for a λ-step error that grows by under 1 %)."""
+    float32) and folded for rollouts; ``dtype`` is the precision its hidden layers then run in
+    (bfloat16 on a CPU with bf16 matrix units: the robust loop 1.14x faster, the DQN π's model's
+    λ = 10 error 0.0267 -> 0.0269)."""
     if dtype not in INFERENCE_DTYPES:
         from gsrl.config import ConfigError
 
