@@ -105,7 +105,9 @@ class LearnedForwardModel(TransitionMLP):
         """Fold the o and Δo normalisation and the one-hot code into the first and last layers: a
         rollout step becomes its matmuls and ReLUs, 9 ops instead of 16, and at rollout batch sizes
         each op's overhead is a large part of its cost. The folded layers stay in float32 (raw o
-        and Δo's offset would lose digits in bfloat16); the hidden ones run in the net's dtype."""
+        and Δo's offset would lose digits in bfloat16); the hidden ones run in the net's dtype.
+        The folded copy does not follow later weight changes: fold once they are final, as
+        :func:`learned` does."""
         linears = [m for m in self.net if isinstance(m, nn.Linear)]
         if len(linears) < 2:
             return self
