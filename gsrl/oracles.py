@@ -7,7 +7,9 @@ single RK4 step of dt = 0.2), so that targets differ from the env only by float 
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,36 +32,66 @@ class MountainCarOracle:
         return torch.stack([position, velocity], dim=-1)
 
     def rollout(self, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The same equations for λ steps in numpy (~10x fewer microseconds per tiny op than torch),
-        differentiable w.r.t. ``start`` through a hand-written backward (adaptation.gradient=full)."""
+        """The same equations for λ steps, compiled by numba, differentiable w.r.t. ``start``
+        through a hand-written backward (adaptation.gradient=full)."""
         return _MountainCarRollout.apply(start, actions)
 
 
+@functools.cache
+def mountain_car_kernels() -> tuple[Callable[..., None], Callable[..., None]]:
+    """MountainCar's λ steps and their backward, compiled by numba once per process (~1 s).
+
+    A row's steps are scalar float64 arithmetic in a loop: in numpy each of the ~17 ops per step is a
+    separate call over the batch, which made this rollout a fifth of an update (README, Throughput)."""
+    import numba
+
+    f = MountainCarOracle
+    gravity, max_speed, low, high = f.gravity, f.max_speed, f.min_position, f.max_position
+
+    @numba.njit(cache=False)
+    def steps(position, velocity, push, out, slope, keep_v, keep_x, moving):  # pragma: no cover (compiled)
+        for b in range(push.shape[0]):
+            x, v = position[b], velocity[b]
+            for k in range(push.shape[1]):
+                slope[b, k] = 3 * gravity * np.sin(3 * x)
+                v = v + push[b, k] - gravity * np.cos(3 * x)
+                keep_v[b, k] = abs(v) <= max_speed
+                v = min(max(v, -max_speed), max_speed)
+                x = x + v
+                keep_x[b, k] = low <= x <= high
+                x = min(max(x, low), high)
+                moving[b, k] = not (x <= low and v < 0)
+                if not moving[b, k]:
+                    v = 0.0
+                out[b, k, 0], out[b, k, 1] = x, v
+
+    @numba.njit(cache=False)
+    def steps_backward(grad, slope, keep_v, keep_x, moving, g_start):  # pragma: no cover (compiled)
+        for b in range(grad.shape[0]):
+            g_x = g_v = 0.0  # gradient w.r.t. the state after step k
+            for k in range(grad.shape[1] - 1, -1, -1):
+                g_x = keep_x[b, k] * (g_x + grad[b, k, 0])
+                g_v = keep_v[b, k] * (g_x + moving[b, k] * (g_v + grad[b, k, 1]))
+                g_x = g_x + slope[b, k] * g_v
+            g_start[b, 0], g_start[b, 1] = g_x, g_v
+
+    return steps, steps_backward
+
+
 class _MountainCarRollout(torch.autograd.Function):
-    """MountainCarOracle's λ steps in float64 numpy, with the vector-Jacobian product in numpy too."""
+    """MountainCarOracle's λ steps in float64 (numba), with the vector-Jacobian product there too."""
 
     @staticmethod
     def forward(ctx: Any, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        f = MountainCarOracle
-        position = start[:, 0].detach().numpy().astype(np.float64)
-        velocity = start[:, 1].detach().numpy().astype(np.float64)
-        push = (actions.numpy() - 1) * f.force
-        out = np.empty((*actions.shape, 2), dtype=np.float64)
-        slope = np.empty(actions.shape)  # ∂v'/∂x = 3g·sin(3x) before the clips, per step
-        keep_v = np.empty(actions.shape, dtype=bool)  # velocity inside the speed limit
-        keep_x = np.empty(actions.shape, dtype=bool)  # position inside the box
-        moving = np.empty(actions.shape, dtype=bool)  # velocity not zeroed at the left wall
-        for k in range(actions.shape[1]):
-            slope[:, k] = 3 * f.gravity * np.sin(3 * position)
-            velocity = velocity + push[:, k] - f.gravity * np.cos(3 * position)
-            keep_v[:, k] = np.abs(velocity) <= f.max_speed
-            np.clip(velocity, -f.max_speed, f.max_speed, out=velocity)
-            position = position + velocity
-            keep_x[:, k] = (position >= f.min_position) & (position <= f.max_position)
-            np.clip(position, f.min_position, f.max_position, out=position)
-            moving[:, k] = ~((position <= f.min_position) & (velocity < 0))
-            velocity = velocity * moving[:, k]
-            out[:, k, 0], out[:, k, 1] = position, velocity
+        shape = actions.shape
+        state = start.detach().numpy().astype(np.float64)
+        push = (actions.numpy() - 1) * MountainCarOracle.force
+        out = np.empty((*shape, 2), dtype=np.float64)
+        slope = np.empty(shape)  # ∂v'/∂x = 3g·sin(3x) before the clips, per step
+        keep_v = np.empty(shape, dtype=bool)  # velocity inside the speed limit
+        keep_x = np.empty(shape, dtype=bool)  # position inside the box
+        moving = np.empty(shape, dtype=bool)  # velocity not zeroed at the left wall
+        mountain_car_kernels()[0](state[:, 0], state[:, 1], push, out, slope, keep_v, keep_x, moving)
         ctx.save_for_backward(*(torch.from_numpy(a) for a in (slope, keep_v, keep_x, moving)))
         return torch.from_numpy(out).to(start.dtype)
 
@@ -67,12 +99,9 @@ class _MountainCarRollout(torch.autograd.Function):
     def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor, None]:
         slope, keep_v, keep_x, moving = (t.numpy() for t in ctx.saved_tensors)
         grad = grad_out.numpy().astype(np.float64)
-        g_position, g_velocity = np.zeros(len(grad)), np.zeros(len(grad))
-        for k in reversed(range(grad.shape[1])):  # (g_x, g_v): gradient w.r.t. the state after step k
-            g_position = keep_x[:, k] * (g_position + grad[:, k, 0])
-            g_velocity = keep_v[:, k] * (g_position + moving[:, k] * (g_velocity + grad[:, k, 1]))
-            g_position = g_position + slope[:, k] * g_velocity
-        return torch.from_numpy(np.stack([g_position, g_velocity], 1)).to(grad_out.dtype), None
+        g_start = np.empty((len(grad), 2))
+        mountain_car_kernels()[1](grad, slope, keep_v, keep_x, moving, g_start)
+        return torch.from_numpy(g_start).to(grad_out.dtype), None
 
 
 class NumpyOracle:
