@@ -119,9 +119,15 @@ class WindowBuffer:
         return idx, k
 
 
-def repeat_rows(actions: torch.Tensor, members: int) -> torch.Tensor:
+def repeat_rows(actions: np.ndarray, members: int) -> torch.Tensor:
     """One copy of the action rows per member (discrete (B, λ) or continuous (B, λ, A))."""
-    return actions.repeat(members, *[1] * (actions.dim() - 1))
+    return torch.from_numpy(np.tile(actions, (members,) + (1,) * (actions.ndim - 1)))
+
+
+def pair_columns(k: np.ndarray, horizon: int) -> torch.Tensor:
+    """Each sampled pair's column in the windows' rollouts flattened to (P, W · horizon, d), for
+    windows' k (W, m): pairs in window order, then in draw order."""
+    return torch.from_numpy((np.arange(len(k))[:, None] * horizon + k).reshape(-1))
 
 
 def scale_free_score(
@@ -260,72 +266,105 @@ class GSRL:
         tr = self.translator
         members, batch = tr.members, start.shape[0]
         x0 = tr.to_old(self.target_mu(tr.standardise(start)))
-        future = rollout(self.forward_model, x0.reshape(members * batch, -1), repeat_rows(actions, members))
+        rows = repeat_rows(actions.numpy(), members)
+        future = rollout(self.forward_model, x0.reshape(members * batch, -1), rows)
         return tr.to_normalised(future).reshape(members, batch, actions.shape[1], -1)
 
-    def pair_targets(self, start: np.ndarray, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
-        """ô_{s+k+1} for sampled pairs only, every member: (P, W·m, d) in normalised old units, for
-        windows (W, ...) and their k (W, m); each window is rolled out once, to its largest k.
+    @torch.no_grad()
+    def start_translations(self, start: np.ndarray) -> torch.Tensor:
+        """μ̄(o⁺_s) of windows' starts in old units, (P, W, d): the targets' starts when they are constants."""
+        tr = self.translator
+        return tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))
 
-        With ``gradient: full`` the rollout stays in the graph, so each update moves μ(o⁺_s) too: the
-        consistency residual is minimised from both ends instead of chasing a fixed target."""
-        tr, full = self.translator, self.s.gradient == "full"
-        with torch.set_grad_enabled(full):
-            x0 = tr.to_old(self.target_mu(tr.standardise(torch.from_numpy(start))))  # (P, W, d)
-            members, windows = x0.shape[:2]
-            k = torch.from_numpy(k)
-            preds = rollout_prefix(
-                self.forward_model,
-                x0.reshape(members * windows, -1),
-                repeat_rows(torch.from_numpy(actions), members),
-                (k.max(1).values + 1).repeat(members),
-            ).reshape(members, windows, -1, x0.shape[-1])
-            window = torch.arange(windows).repeat_interleave(k.shape[1])
-            return tr.to_normalised(preds[:, window, k.reshape(-1)])
+    def rollouts(self, x0: torch.Tensor, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
+        """f's predictions from the start translations x0 (P, W, d) in old units through the windows'
+        actions (W, λ, ...), each window once, to the largest of its k (W, m): (P, W, max k + 1, d)
+        in old units. Differentiable w.r.t. x0 in the caller's grad mode."""
+        members, windows = x0.shape[:2]
+        return rollout_prefix(
+            self.forward_model,
+            x0.reshape(members * windows, -1),
+            repeat_rows(actions, members),
+            torch.from_numpy(np.tile(k.max(1) + 1, members)),
+        ).reshape(members, windows, -1, x0.shape[-1])
+
+    def pair_targets(self, x0: torch.Tensor, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
+        """ô_{s+k+1} for sampled pairs only, every member: (P, W·m, d) in normalised old units, from the
+        start translations x0 (P, W, d) (see :meth:`rollouts`)."""
+        preds = self.rollouts(x0, actions, k)
+        return self.translator.to_normalised(preds.flatten(1, 2)[:, pair_columns(k, preds.shape[2])])
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
         buf, tr = self.buffer, self.translator
         idx, k = buf.sample(self.rng, self.s.batch_size, self.s.horizon_power, self.s.pairs_per_window)
-        pair_idx, pair_k = idx.repeat(k.shape[1]), k.reshape(-1)  # one row per (window, k) pair
-        obs_plus = torch.from_numpy(buf.future[pair_idx, pair_k])  # (B, d⁺): o⁺_{s+k+1}
-        if buf.targets is None:
-            target = self.pair_targets(buf.start[idx], buf.actions[idx], k)
-        else:
-            self._refresh(idx[: self.s.refresh_per_update])
-            target = torch.from_numpy(buf.targets[pair_idx, :, pair_k]).transpose(0, 1)  # (P, B, d)
-        y = tr.encode(obs_plus)  # (P, B, d)
-        d = self.s.huber_delta
-        per_dim = nn.functional.huber_loss(y, target, delta=d, reduction="none").mean(1)  # (P, d)
+        per_dim, rec, y = self.loss_and_gradients(idx, k)
         trans = per_dim.mean(1)
-        recon = tr.decode(y)
-        rec = nn.functional.huber_loss(
-            recon, tr.standardise(obs_plus).expand_as(recon), delta=d, reduction="none"
-        ).mean((1, 2))
         total = trans + self.beta * rec  # (P,)
-        loss = total.sum()
-        if not torch.isfinite(loss):
+        if not torch.isfinite(total).all():
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
         if self.s.lr_final is not None:
             progress = min(1.0, self.env_steps / self.s.lr_decay_steps)
             self.optimiser.param_groups[0]["lr"] = self.s.lr + (self.s.lr_final - self.s.lr) * progress
-        self.optimiser.zero_grad(set_to_none=True)
-        loss.backward()
         self.optimiser.step()
         self.updates += 1
         if self.s.target_network == "polyak":
             with torch.no_grad():
                 torch._foreach_lerp_(list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau)
-        total = total.detach()
         if self.s.scale_free_selection:
-            total = scale_free_score(per_dim.detach(), y.detach(), rec.detach(), self.beta)
+            total = scale_free_score(per_dim, y.transpose(1, 2), rec, self.beta)
         self._select(total)
-        trans, rec = trans.detach(), rec.detach()
         self.last_losses = {
             "loss/translation": float(trans[self.selected]),
             "loss/reconstruction": float(rec[self.selected]),
             "loss/total": float(total[self.selected]),
         }
+
+    @torch.no_grad()
+    def loss_and_gradients(self, idx: np.ndarray, k: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """Equation 9 on the pairs (windows ``idx``, their ``k``) for every member, with its gradient
+        set on the translator's ``.grad``: the translation loss per dimension (P, d), the
+        reconstruction loss (P,) and the translations μ(o⁺_{s+k+1}) (P, d, B).
+
+        The gradient is written out; autograd is used only through the forward model's rollout. With
+        ``gradient: full`` and no target network, the starts o⁺_s go through μ's forward with the pairs,
+        and the targets' gradient flows back through the rollout into μ(o⁺_s): the consistency
+        residual is minimised from both ends instead of chasing a fixed target."""
+        buf, tr, s = self.buffer, self.translator, self.s
+        pair_idx, pair_k = idx.repeat(k.shape[1]), k.reshape(-1)  # one row per (window, k) pair
+        obs_plus = torch.from_numpy(buf.future[pair_idx, pair_k])  # (B, d⁺): o⁺_{s+k+1}
+        attached = buf.targets is None and s.gradient == "full" and s.target_network == "off"
+        rows = torch.cat([torch.from_numpy(buf.start[idx]), obs_plus]) if attached else obs_plus
+        columns = tr.standardise(rows).T.contiguous()  # (d⁺, [W +] B); contiguous: 1.7x faster backward
+        y_all, hidden = tr.mu.forward_columns(columns)
+        starts = len(idx) if attached else 0
+        y, obs_columns = y_all[:, :, starts:], columns[:, starts:]
+        if attached:  # autograd only through the rollout; its gather and normalisation are written out
+            x0 = tr.to_old(y_all[:, :, :starts].transpose(1, 2)).requires_grad_()
+            with torch.enable_grad():
+                preds = self.rollouts(x0, buf.actions[idx], k)
+            flat_preds, targets_at = preds.detach().flatten(1, 2), pair_columns(k, preds.shape[2])
+            target = tr.to_normalised(flat_preds[:, targets_at])
+        elif buf.targets is None:
+            target = self.pair_targets(self.start_translations(buf.start[idx]), buf.actions[idx], k)
+        else:
+            self._refresh(idx[: s.refresh_per_update])
+            target = torch.from_numpy(buf.targets[pair_idx, :, pair_k]).transpose(0, 1)  # (P, B, d)
+        target_columns = target.transpose(1, 2)  # (P, d, B)
+        delta = s.huber_delta
+        per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
+        grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
+        recon, hidden_decoder = tr.mu_inv.forward_columns(y)
+        rec = nn.functional.huber_loss(recon, obs_columns.expand_as(recon), delta=delta, reduction="none")
+        grad_recon = (recon - obs_columns).clamp(-delta, delta) * (self.beta / recon[0].numel())
+        grad_mu = grad_y + tr.mu_inv.backward_columns(y, hidden_decoder, grad_recon, input_grad=True)
+        if attached:
+            grad_target = -grad_y.transpose(1, 2) / tr.half_range
+            grad_preds = torch.zeros_like(flat_preds).index_add_(1, targets_at, grad_target)
+            (grad_x0,) = torch.autograd.grad(preds, x0, grad_preds.view_as(preds))
+            grad_mu = torch.cat([(grad_x0 * tr.half_range).transpose(1, 2), grad_mu], 2)
+        tr.mu.backward_columns(columns, hidden, grad_mu)
+        return per_dim, rec.mean((1, 2)), y
 
     def _refresh(self, idx: np.ndarray) -> None:
         """Recompute stored targets of these windows with the current target translator."""

@@ -46,62 +46,55 @@ def mountain_car_kernels() -> tuple[Callable[..., None], Callable[..., None]]:
     import numba
 
     f = MountainCarOracle
-    gravity, max_speed, low, high = f.gravity, f.max_speed, f.min_position, f.max_position
+    force, gravity, max_speed = f.force, f.gravity, f.max_speed
+    low, high = f.min_position, f.max_position
 
     @numba.njit(cache=False)
-    def steps(position, velocity, push, out, slope, keep_v, keep_x, moving):  # pragma: no cover (compiled)
-        for b in range(push.shape[0]):
-            x, v = position[b], velocity[b]
-            for k in range(push.shape[1]):
-                slope[b, k] = 3 * gravity * np.sin(3 * x)
-                v = v + push[b, k] - gravity * np.cos(3 * x)
-                keep_v[b, k] = abs(v) <= max_speed
+    def steps(start, actions, out, local):  # pragma: no cover (compiled)
+        for b in range(actions.shape[0]):
+            x, v = np.float64(start[b, 0]), np.float64(start[b, 1])
+            for k in range(actions.shape[1]):
+                local[b, k, 0] = 3 * gravity * np.sin(3 * x)  # ∂v'/∂x before the clips
+                v = v + (actions[b, k] - 1) * force - gravity * np.cos(3 * x)
+                local[b, k, 1] = abs(v) <= max_speed  # velocity inside the speed limit
                 v = min(max(v, -max_speed), max_speed)
                 x = x + v
-                keep_x[b, k] = low <= x <= high
+                local[b, k, 2] = low <= x <= high  # position inside the box
                 x = min(max(x, low), high)
-                moving[b, k] = not (x <= low and v < 0)
-                if not moving[b, k]:
-                    v = 0.0
+                local[b, k, 3] = not (x <= low and v < 0)  # velocity not zeroed at the left wall
+                v = v * local[b, k, 3]
                 out[b, k, 0], out[b, k, 1] = x, v
 
     @numba.njit(cache=False)
-    def steps_backward(grad, slope, keep_v, keep_x, moving, g_start):  # pragma: no cover (compiled)
+    def steps_backward(grad, local, g_start):  # pragma: no cover (compiled)
         for b in range(grad.shape[0]):
             g_x = g_v = 0.0  # gradient w.r.t. the state after step k
             for k in range(grad.shape[1] - 1, -1, -1):
-                g_x = keep_x[b, k] * (g_x + grad[b, k, 0])
-                g_v = keep_v[b, k] * (g_x + moving[b, k] * (g_v + grad[b, k, 1]))
-                g_x = g_x + slope[b, k] * g_v
+                slope, keep_v, keep_x, moving = local[b, k, 0], local[b, k, 1], local[b, k, 2], local[b, k, 3]
+                g_x = keep_x * (g_x + grad[b, k, 0])
+                g_v = keep_v * (g_x + moving * (g_v + grad[b, k, 1]))
+                g_x = g_x + slope * g_v
             g_start[b, 0], g_start[b, 1] = g_x, g_v
 
     return steps, steps_backward
 
 
 class _MountainCarRollout(torch.autograd.Function):
-    """MountainCarOracle's λ steps in float64 (numba), with the vector-Jacobian product there too."""
+    """MountainCarOracle's λ steps in float64 (numba), with the vector-Jacobian product there too; the
+    tensors in and out keep their dtype, and each step's local derivatives stay in numpy for backward."""
 
     @staticmethod
     def forward(ctx: Any, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        shape = actions.shape
-        state = start.detach().numpy().astype(np.float64)
-        push = (actions.numpy() - 1) * MountainCarOracle.force
-        out = np.empty((*shape, 2), dtype=np.float64)
-        slope = np.empty(shape)  # ∂v'/∂x = 3g·sin(3x) before the clips, per step
-        keep_v = np.empty(shape, dtype=bool)  # velocity inside the speed limit
-        keep_x = np.empty(shape, dtype=bool)  # position inside the box
-        moving = np.empty(shape, dtype=bool)  # velocity not zeroed at the left wall
-        mountain_car_kernels()[0](state[:, 0], state[:, 1], push, out, slope, keep_v, keep_x, moving)
-        ctx.save_for_backward(*(torch.from_numpy(a) for a in (slope, keep_v, keep_x, moving)))
-        return torch.from_numpy(out).to(start.dtype)
+        out = start.new_empty((*actions.shape, 2))
+        ctx.local = np.empty((*actions.shape, 4))
+        mountain_car_kernels()[0](start.detach().numpy(), actions.numpy(), out.numpy(), ctx.local)
+        return out
 
     @staticmethod
     def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor, None]:
-        slope, keep_v, keep_x, moving = (t.numpy() for t in ctx.saved_tensors)
-        grad = grad_out.numpy().astype(np.float64)
-        g_start = np.empty((len(grad), 2))
-        mountain_car_kernels()[1](grad, slope, keep_v, keep_x, moving, g_start)
-        return torch.from_numpy(g_start).to(grad_out.dtype), None
+        g_start = grad_out.new_empty((len(grad_out), 2))
+        mountain_car_kernels()[1](grad_out.numpy(), ctx.local, g_start.numpy())
+        return g_start, None
 
 
 class NumpyOracle:

@@ -41,6 +41,32 @@ class PopulationMLP(nn.Module):
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
         return torch.baddbmm(self.b2, h, self.w2)
 
+    def forward_columns(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The same function on column batches, x: (d_in, N) shared or (P, d_in, N), for training:
+        the output (P, d_out, N) and the hidden layer (P, H, N) that :meth:`backward_columns` needs.
+
+        With rows as columns, the matmuls of a 2-wide output layer and of its weight gradient run
+        ~3x faster than in (P, N, d) (README, Throughput)."""
+        if x.dim() == 2:
+            x = x.expand(self.w1.shape[0], *x.shape)
+        h = torch.tanh(torch.baddbmm(self.b1.transpose(1, 2), self.w1.transpose(1, 2), x))
+        return torch.baddbmm(self.b2.transpose(1, 2), self.w2.transpose(1, 2), h), h
+
+    def backward_columns(
+        self, x: torch.Tensor, h: torch.Tensor, grad_out: torch.Tensor, input_grad: bool = False
+    ) -> torch.Tensor | None:
+        """Set every weight's ``.grad`` from ∂loss/∂output (P, d_out, N) of :meth:`forward_columns`
+        (written out: autograd's graph of these ~10 ops cost more than their arithmetic), and return
+        ∂loss/∂x (P, d_in, N) if asked."""
+        self.w2.grad = torch.bmm(grad_out, h.transpose(1, 2)).transpose(1, 2)
+        self.b2.grad = grad_out.sum(2).unsqueeze(1)
+        grad_h = torch.ops.aten.tanh_backward(torch.bmm(self.w2.detach(), grad_out), h)
+        if x.dim() == 2:
+            x = x.expand(self.w1.shape[0], *x.shape)
+        self.w1.grad = torch.bmm(x, grad_h.transpose(1, 2))
+        self.b1.grad = grad_h.sum(2).unsqueeze(1)
+        return torch.bmm(self.w1.detach(), grad_h) if input_grad else None
+
 
 class RunningNorm(nn.Module):
     """Running mean/variance of o⁺ (Chan's parallel update), to standardise the translator input."""

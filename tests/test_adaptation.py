@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, scale_free_score
-from gsrl.dynamics import MountainCarOracle, rollout
+from gsrl.dynamics import MountainCarOracle, rollout, rollout_prefix
 from gsrl.envs import env_spec, make_env
 from gsrl.perturbations import Identity, Linear
 from gsrl.policies import MountainCarHeuristic
@@ -187,13 +187,14 @@ def test_full_gradient_targets_carry_the_graph_back_to_the_start_translation():
         agent.step()
     buf = agent.buffer
     idx, k = buf.sample(np.random.default_rng(1), 32, per_window=4)
-    full = agent.pair_targets(buf.start[idx], buf.actions[idx], k)
-    agent.s.gradient = "semi"
-    semi = agent.pair_targets(buf.start[idx], buf.actions[idx], k)
+    x0 = agent.start_translations(buf.start[idx]).requires_grad_()
+    full = agent.pair_targets(x0, buf.actions[idx], k)
+    with torch.no_grad():
+        semi = agent.pair_targets(x0, buf.actions[idx], k)
     assert full.requires_grad and not semi.requires_grad
     torch.testing.assert_close(full.detach(), semi)
     full.square().sum().backward()
-    assert agent.translator.mu.w1.grad.abs().sum() > 0
+    assert x0.grad.abs().sum() > 0
 
 
 def test_stored_targets_are_computed_at_insertion():
@@ -340,7 +341,8 @@ def test_pair_targets_are_the_full_rollout_at_each_pairs_horizon(per_window):
     assert idx.shape == (40 // per_window,) and k.shape == (40 // per_window, per_window)
     full = agent.targets(torch.from_numpy(buf.start[idx]), torch.from_numpy(buf.actions[idx]))
     want = full[:, torch.arange(len(idx)).repeat_interleave(per_window), torch.from_numpy(k).reshape(-1)]
-    torch.testing.assert_close(agent.pair_targets(buf.start[idx], buf.actions[idx], k), want)
+    x0 = agent.start_translations(buf.start[idx])
+    torch.testing.assert_close(agent.pair_targets(x0, buf.actions[idx], k), want)
 
 
 @pytest.mark.parametrize("targets", ["recompute", "stored"])
@@ -380,3 +382,66 @@ def test_horizon_power_shapes_the_distribution_of_k(power):
     edges = np.arange(11) / 10
     want = edges[1:] ** (1 + power) - edges[:-1] ** (1 + power)  # P(k) for density ∝ x^p on [0, 1)
     np.testing.assert_allclose(freq, want, atol=0.005)
+
+
+def autograd_loss(agent: GSRL, idx: np.ndarray, k: np.ndarray) -> torch.Tensor:
+    """Equation 9 of every member (P,), written with autograd from its definition: the reference for
+    the written-out gradient of ``GSRL.loss_and_gradients``."""
+    buf, tr, s = agent.buffer, agent.translator, agent.s
+    pair_idx, pair_k = idx.repeat(k.shape[1]), k.reshape(-1)
+    obs_plus = torch.from_numpy(buf.future[pair_idx, pair_k])
+    if buf.targets is not None:
+        target = torch.from_numpy(buf.targets[pair_idx, :, pair_k]).transpose(0, 1)
+    else:
+        with torch.set_grad_enabled(s.gradient == "full"):
+            x0 = tr.to_old(agent.target_mu(tr.standardise(torch.from_numpy(buf.start[idx]))))
+            members, windows = x0.shape[:2]
+            kt = torch.from_numpy(k)
+            preds = rollout_prefix(
+                agent.forward_model,
+                x0.reshape(members * windows, -1),
+                torch.from_numpy(buf.actions[idx]).repeat(members, 1),
+                (kt.max(1).values + 1).repeat(members),
+            ).reshape(members, windows, -1, 2)
+            target = tr.to_normalised(preds[:, torch.arange(windows).repeat_interleave(k.shape[1]), pair_k])
+    y = tr.encode(obs_plus)
+    huber = torch.nn.functional.huber_loss
+    trans = huber(y, target, delta=s.huber_delta, reduction="none").mean((1, 2))
+    recon = tr.decode(y)
+    target_recon = tr.standardise(obs_plus).expand_as(recon)
+    rec = huber(recon, target_recon, delta=s.huber_delta, reduction="none").mean((1, 2))
+    return trans + agent.beta * rec
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"gradient": "full", "target_network": "off"},
+        {"gradient": "full", "target_network": "polyak"},
+        {"gradient": "semi", "target_network": "polyak"},
+        {"gradient": "semi", "target_network": "off", "huber_delta": 0.05},
+        {"targets": "stored", "target_network": "hard"},
+    ],
+)
+def test_written_out_gradient_equals_autograd_of_equation_9(settings):
+    """The update's hand-written gradient (translator, decoder, and with the full gradient through the
+    rollout into μ(o⁺_s)) equals autograd's of the loss as defined, for every member."""
+    agent = make_agent("swap_scale", lookahead=6, population=3, learning_starts=10_000, **settings)
+    for _ in range(150):
+        agent.step()
+    agent.flush()
+    if agent.target_mu is not agent.translator.mu:  # move the target translator: using the wrong one shows
+        with torch.no_grad():
+            for p in agent.target_mu.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+    idx, k = agent.buffer.sample(np.random.default_rng(2), 32, per_window=4)
+    params = list(agent.translator.parameters())
+    losses = autograd_loss(agent, idx, k)
+    losses.sum().backward()
+    want = [p.grad.clone() for p in params]
+    for p in params:
+        p.grad = None
+    per_dim, rec, _ = agent.loss_and_gradients(idx, k)
+    torch.testing.assert_close(per_dim.mean(1) + agent.beta * rec, losses.detach())
+    for p, g in zip(params, want, strict=True):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)

@@ -36,6 +36,29 @@ def test_population_members_are_evaluated_independently():
         torch.testing.assert_close(out[p], ref)
 
 
+@pytest.mark.parametrize("shared", [True, False])
+def test_column_forward_and_written_out_backward_equal_autograd(shared):
+    """forward_columns is forward on transposed batches, and backward_columns sets the weights'
+    gradients (and returns the input's) that autograd gives, for shared and per-member inputs."""
+    torch.manual_seed(3)
+    net = PopulationMLP(members=3, d_in=2, hidden=8, d_out=3)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.3 * torch.randn_like(p))  # non-zero biases, so that their gradients are exercised
+    x = (torch.randn(5, 2) if shared else torch.randn(3, 5, 2)).requires_grad_()
+    weights = torch.randn(3, 5, 3)
+    (net(x) * weights).sum().backward()
+    want = [p.grad.clone() for p in net.parameters()]
+    with torch.no_grad():
+        y, hidden = net.forward_columns(x.transpose(-1, -2))
+        torch.testing.assert_close(y, net(x).transpose(1, 2))
+        grad_x = net.backward_columns(x.transpose(-1, -2), hidden, weights.transpose(1, 2), input_grad=True)
+    for p, g in zip(net.parameters(), want, strict=True):
+        torch.testing.assert_close(p.grad, g)
+    grad_x = grad_x.sum(0) if shared else grad_x
+    torch.testing.assert_close(grad_x.transpose(-1, -2), x.grad)
+
+
 def test_gradient_of_one_member_touches_no_other():
     """Members share data but not weights: one member's loss only moves that member."""
     torch.manual_seed(2)
