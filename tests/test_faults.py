@@ -88,7 +88,7 @@ def metrics_rows(out: Path) -> list[dict]:
     "settings",
     [
         {},
-        {"target_network": "off", "gradient": "full", "population": 3},
+        {"target_network": "off", "gradient": "full"},
         {"targets": "stored", "target_network": "hard", "target_update_every": 40, "normalise_input": False},
     ],
     ids=["recompute-polyak", "recompute-full", "stored-hard"],
@@ -96,7 +96,8 @@ def metrics_rows(out: Path) -> list[dict]:
 def test_loop_continues_from_its_state_dict_exactly(settings):
     """A new loop loaded with another's state (and its env's) then runs exactly as the original goes on."""
     kwargs = dict(perturbation="swap_scale", max_steps=60, batch_size=16, train_freq=3)
-    kwargs.update(reinit_ratio=1.01, reinit_patience=20, **settings)
+    # 3 members and any margin: one that is neither the best nor the acting one gets restarted
+    kwargs.update(population=3, reinit_ratio=1.0001, reinit_patience=20, **settings)
     original = make_agent(**kwargs)
     for _ in range(130):  # mid-episode, with pending windows, after restarts
         original.step()
