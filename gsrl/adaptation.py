@@ -338,7 +338,7 @@ class GSRL:
         columns = tr.standardise(rows).T.contiguous()  # (d⁺, [W +] B); contiguous: 1.7x faster backward
         y_all, hidden = tr.mu.forward_columns(columns)
         starts = len(idx) if attached else 0
-        y, obs_columns = y_all[:, :, starts:], columns[:, starts:]
+        y, obs_columns = y_all[:, :, starts:].contiguous(), columns[:, starts:]  # y: the decoder's input
         if attached:  # autograd only through the rollout; its gather and normalisation are written out
             x0 = tr.to_old(y_all[:, :, :starts].transpose(1, 2)).requires_grad_()
             with torch.enable_grad():

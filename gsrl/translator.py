@@ -58,7 +58,8 @@ class PopulationMLP(nn.Module):
         """Set every weight's ``.grad`` from ∂loss/∂output (P, d_out, N) of :meth:`forward_columns`
         (written out: autograd's graph of these ~10 ops cost more than their arithmetic), and return
         ∂loss/∂x (P, d_in, N) if asked."""
-        self.w2.grad = torch.bmm(grad_out, h.transpose(1, 2)).transpose(1, 2)
+        # contiguous: the fused Adam kernel misreads a transposed gradient (tested in test_adaptation)
+        self.w2.grad = torch.bmm(grad_out, h.transpose(1, 2)).transpose(1, 2).contiguous()
         self.b2.grad = grad_out.sum(2).unsqueeze(1)
         grad_h = torch.ops.aten.tanh_backward(torch.bmm(self.w2.detach(), grad_out), h)
         if x.dim() == 2:

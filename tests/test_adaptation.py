@@ -445,3 +445,26 @@ def test_written_out_gradient_equals_autograd_of_equation_9(settings):
     torch.testing.assert_close(per_dim.mean(1) + agent.beta * rec, losses.detach())
     for p, g in zip(params, want, strict=True):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+def test_an_update_moves_the_weights_as_autograd_and_adam_would():
+    """One ``update`` (written-out gradient, fused Adam) gives the weights that autograd's gradient of
+    equation 9 and a plain Adam step give: the gradients' layout is one the fused kernel reads right."""
+    settings = {"target_network": "off", "gradient": "full", "learning_starts": 10_000}
+    agent = make_agent("swap_scale", lookahead=6, population=3, **settings)
+    for _ in range(150):
+        agent.step()
+    agent.flush()
+    rng_state = agent.rng.bit_generator.state
+    s = agent.s
+    idx, k = agent.buffer.sample(agent.rng, s.batch_size, s.horizon_power, s.pairs_per_window)
+    params = list(agent.translator.parameters())
+    autograd_loss(agent, idx, k).sum().backward()
+    want = [p.detach().clone().requires_grad_() for p in params]
+    for w, p in zip(want, params, strict=True):
+        w.grad, p.grad = p.grad, None
+    torch.optim.Adam(want, lr=s.lr, foreach=False).step()
+    agent.rng.bit_generator.state = rng_state  # the update draws the same pairs
+    agent.update()
+    for p, w in zip(params, want, strict=True):
+        torch.testing.assert_close(p, w, rtol=1e-5, atol=1e-6)
