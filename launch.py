@@ -18,6 +18,10 @@ from gsrl.report import print_summary
 
 register_configs()
 log = logging.getLogger("gsrl")
+# When a joblib sweep stops on a bad value, loky's resource tracker (a process of its own, which
+# inherits this) cleans up the semaphores of the workers it stopped and warns about each; the
+# warnings would follow the one-line error. Only messages starting "resource_tracker" are muted.
+os.environ.setdefault("PYTHONWARNINGS", "ignore:resource_tracker:UserWarning")
 
 
 def config_error_line(exc: Exception) -> str:

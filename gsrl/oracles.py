@@ -1,4 +1,4 @@
-"""True-dynamics forward models (``forward_model=oracle``): gymnasium's equations, batched in torch.
+"""True-dynamics forward models (``forward_model=oracle``): gymnasium's equations, batched.
 
 Each oracle maps old observations and actions to the next old observation, f(o_t, a_t) = o_{t+1},
 with exactly the integrator gymnasium uses (MountainCar's update, CartPole's Euler step, Acrobot's
@@ -17,7 +17,7 @@ import torch
 
 
 class MountainCarOracle:
-    """MountainCar-v0's true dynamics, written from gymnasium's equations, batched in torch."""
+    """MountainCar-v0's true dynamics, from gymnasium's equations: one step in torch, rollouts in numba."""
 
     force, gravity, max_speed = 0.001, 0.0025, 0.07
     min_position, max_position = -1.2, 0.6
@@ -39,7 +39,8 @@ class MountainCarOracle:
 
 @functools.cache
 def mountain_car_kernels() -> tuple[Callable[..., None], Callable[..., None]]:
-    """MountainCar's λ steps and their backward, compiled by numba once per process (~1 s).
+    """MountainCar's λ steps and their backward, compiled by numba in each process (~1 s for each
+    layout of the arguments seen, e.g. a contiguous or a sliced action array).
 
     A row's steps are scalar float64 arithmetic in a loop: in numpy each of the ~17 ops per step is a
     separate call over the batch, which made this rollout a fifth of an update (README, Throughput)."""

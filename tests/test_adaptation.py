@@ -180,8 +180,9 @@ def test_targets_use_the_polyak_target_translator():
     torch.testing.assert_close(agent.targets(start, actions)[1], expected)
 
 
-def test_full_gradient_targets_carry_the_graph_back_to_the_start_translation():
-    """gradient=full: the same targets as the semi-gradient, but differentiable w.r.t. μ(o⁺_s)."""
+def test_pair_targets_are_differentiable_in_the_start_translations():
+    """The targets from start translations x0 are the same with and without grad, and with grad
+    they carry the rollout's graph back to x0 (what the full gradient differentiates through)."""
     agent = make_agent("swap_scale", lookahead=4, target_network="off", gradient="full")
     for _ in range(120):
         agent.step()
