@@ -291,8 +291,13 @@ class GSRL:
     def pair_targets(self, x0: torch.Tensor, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
         """ô_{s+k+1} for sampled pairs only, every member: (P, W·m, d) in normalised old units, from the
         start translations x0 (P, W, d) (see :meth:`rollouts`)."""
-        preds = self.rollouts(x0, actions, k)
-        return self.translator.to_normalised(preds.flatten(1, 2)[:, pair_columns(k, preds.shape[2])])
+        return self.gather_targets(self.rollouts(x0, actions, k), k)
+
+    def gather_targets(self, preds: torch.Tensor, k: np.ndarray) -> torch.Tensor:
+        """The sampled pairs' predictions out of the windows' rollouts (P, W, horizon, d), in
+        normalised old units: (P, W·m, d)."""
+        flat = preds.flatten(1, 2)[:, pair_columns(k, preds.shape[2])]
+        return self.translator.to_normalised(flat)
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
@@ -343,8 +348,7 @@ class GSRL:
             x0 = tr.to_old(y_all[:, :, :starts].transpose(1, 2)).requires_grad_()
             with torch.enable_grad():
                 preds = self.rollouts(x0, buf.actions[idx], k)
-            flat_preds, targets_at = preds.detach().flatten(1, 2), pair_columns(k, preds.shape[2])
-            target = tr.to_normalised(flat_preds[:, targets_at])
+            target = self.gather_targets(preds.detach(), k)
         elif buf.targets is None:
             target = self.pair_targets(self.start_translations(buf.start[idx]), buf.actions[idx], k)
         else:
@@ -359,8 +363,9 @@ class GSRL:
         grad_recon = (recon - obs_columns).clamp(-delta, delta) * (self.beta / recon[0].numel())
         grad_mu = grad_y + tr.mu_inv.backward_columns(y, hidden_decoder, grad_recon, input_grad=True)
         if attached:
-            grad_target = -grad_y.transpose(1, 2) / tr.half_range
-            grad_preds = torch.zeros_like(flat_preds).index_add_(1, targets_at, grad_target)
+            grad_target = -grad_y.transpose(1, 2) / tr.half_range  # the gather's backward: sums repeats
+            grad_preds = torch.zeros_like(preds).flatten(1, 2)
+            grad_preds.index_add_(1, pair_columns(k, preds.shape[2]), grad_target)
             (grad_x0,) = torch.autograd.grad(preds, x0, grad_preds.view_as(preds))
             grad_mu = torch.cat([(grad_x0 * tr.half_range).transpose(1, 2), grad_mu], 2)
         tr.mu.backward_columns(columns, hidden, grad_mu)

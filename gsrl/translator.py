@@ -34,10 +34,13 @@ class PopulationMLP(nn.Module):
                 self.b1[p].zero_()
                 self.b2[p].zero_()
 
+    def per_member(self, x: torch.Tensor) -> torch.Tensor:
+        """A batch shared by all members (2-D) as one batch per member (3-D), without a copy."""
+        return x.expand(self.w1.shape[0], *x.shape) if x.dim() == 2 else x
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (N, d_in) shared by all members, or (P, N, d_in) one batch per member."""
-        if x.dim() == 2:
-            x = x.expand(self.w1.shape[0], *x.shape)
+        x = self.per_member(x)
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
         return torch.baddbmm(self.b2, h, self.w2)
 
@@ -47,9 +50,7 @@ class PopulationMLP(nn.Module):
 
         With rows as columns, the matmuls of a 2-wide output layer and of its weight gradient run
         ~3x faster than in (P, N, d) (README, Throughput)."""
-        if x.dim() == 2:
-            x = x.expand(self.w1.shape[0], *x.shape)
-        h = torch.tanh(torch.baddbmm(self.b1.transpose(1, 2), self.w1.transpose(1, 2), x))
+        h = torch.tanh(torch.baddbmm(self.b1.transpose(1, 2), self.w1.transpose(1, 2), self.per_member(x)))
         return torch.baddbmm(self.b2.transpose(1, 2), self.w2.transpose(1, 2), h), h
 
     def backward_columns(
@@ -62,9 +63,7 @@ class PopulationMLP(nn.Module):
         self.w2.grad = torch.bmm(grad_out, h.transpose(1, 2)).transpose(1, 2).contiguous()
         self.b2.grad = grad_out.sum(2).unsqueeze(1)
         grad_h = torch.ops.aten.tanh_backward(torch.bmm(self.w2.detach(), grad_out), h)
-        if x.dim() == 2:
-            x = x.expand(self.w1.shape[0], *x.shape)
-        self.w1.grad = torch.bmm(x, grad_h.transpose(1, 2))
+        self.w1.grad = torch.bmm(self.per_member(x), grad_h.transpose(1, 2))
         self.b1.grad = grad_h.sum(2).unsqueeze(1)
         return torch.bmm(self.w1.detach(), grad_h) if input_grad else None
 
