@@ -62,6 +62,7 @@ class AdaptationSettings:
     huber_delta: float = 1.0
     selection_ema: float = 0.02  # weight of the newest loss in each member's running loss
     scale_free_selection: bool = False  # score = translation loss / spread of the translations
+    scale_free_loss: bool = False  # train on that score too: shrinking μ toward a point gains nothing
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
@@ -358,18 +359,39 @@ class GSRL:
         delta = s.huber_delta
         per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
         grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
+        grad_target_y = grad_y  # ∂loss/∂y through the residual alone: minus the target's gradient
+        if s.scale_free_loss:
+            grad_target_y, grad_y = self.scale_free_gradients(y, per_dim, grad_y)
         recon, hidden_decoder = tr.mu_inv.forward_columns(y)
         rec = nn.functional.huber_loss(recon, obs_columns.expand_as(recon), delta=delta, reduction="none")
         grad_recon = (recon - obs_columns).clamp(-delta, delta) * (self.beta / recon[0].numel())
         grad_mu = grad_y + tr.mu_inv.backward_columns(y, hidden_decoder, grad_recon, input_grad=True)
         if attached:
-            grad_target = -grad_y.transpose(1, 2) / tr.half_range  # the gather's backward: sums repeats
+            grad_target = -grad_target_y.transpose(1, 2) / tr.half_range  # gather backward: sums repeats
             grad_preds = torch.zeros_like(preds).flatten(1, 2)
             grad_preds.index_add_(1, pair_columns(k, preds.shape[2]), grad_target)
             (grad_x0,) = torch.autograd.grad(preds, x0, grad_preds.view_as(preds))
             grad_mu = torch.cat([(grad_x0 * tr.half_range).transpose(1, 2), grad_mu], 2)
         tr.mu.backward_columns(columns, hidden, grad_mu)
         return per_dim, rec.mean((1, 2)), y
+
+    @staticmethod
+    def scale_free_gradients(
+        y: torch.Tensor, per_dim: torch.Tensor, grad_y: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The translation loss divided per dimension by the spread of the member's own translations
+        y (P, d, B) (:func:`scale_free_score`'s first term), differentiated: the residual's part
+        (P, d, B), which the target's gradient mirrors, and the whole gradient w.r.t. y, which adds the
+        spread's part. Near the valley floor MountainCar is nearly linear, so f(α·x) ≈ α·f(x) and the
+        raw loss falls as μ shrinks toward the floor: the selected member's gain drifted from 0.93 to
+        0.3 in 3,000 steps. Divided by the spread, the loss no longer pays for that shrinking."""
+        var = y.var(2, keepdim=True)
+        spread = var.clamp_min(1e-6)
+        residual_part = grad_y / spread
+        d, n = y.shape[1], y.shape[2]
+        through_spread = (per_dim.unsqueeze(2) / spread.square() / d) * (var > 1e-6)
+        grad = residual_part - through_spread * 2 * (y - y.mean(2, keepdim=True)) / (n - 1)
+        return residual_part, grad
 
     def _refresh(self, idx: np.ndarray) -> None:
         """Recompute stored targets of these windows with the current target translator."""

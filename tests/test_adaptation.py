@@ -407,7 +407,8 @@ def autograd_loss(agent: GSRL, idx: np.ndarray, k: np.ndarray) -> torch.Tensor:
             target = tr.to_normalised(preds[:, torch.arange(windows).repeat_interleave(k.shape[1]), pair_k])
     y = tr.encode(obs_plus)
     huber = torch.nn.functional.huber_loss
-    trans = huber(y, target, delta=s.huber_delta, reduction="none").mean((1, 2))
+    per_dim = huber(y, target, delta=s.huber_delta, reduction="none").mean(1)
+    trans = (per_dim / y.var(1).clamp_min(1e-6) if s.scale_free_loss else per_dim).mean(1)
     recon = tr.decode(y)
     target_recon = tr.standardise(obs_plus).expand_as(recon)
     rec = huber(recon, target_recon, delta=s.huber_delta, reduction="none").mean((1, 2))
@@ -422,6 +423,8 @@ def autograd_loss(agent: GSRL, idx: np.ndarray, k: np.ndarray) -> torch.Tensor:
         {"gradient": "semi", "target_network": "polyak"},
         {"gradient": "semi", "target_network": "off", "huber_delta": 0.05},
         {"targets": "stored", "target_network": "hard"},
+        {"gradient": "full", "target_network": "off", "scale_free_loss": True},
+        {"gradient": "semi", "target_network": "polyak", "scale_free_loss": True, "huber_delta": 0.05},
     ],
 )
 def test_written_out_gradient_equals_autograd_of_equation_9(settings):
@@ -442,7 +445,9 @@ def test_written_out_gradient_equals_autograd_of_equation_9(settings):
     want = [p.grad.clone() for p in params]
     for p in params:
         p.grad = None
-    per_dim, rec, _ = agent.loss_and_gradients(idx, k)
+    per_dim, rec, y = agent.loss_and_gradients(idx, k)
+    if agent.s.scale_free_loss:
+        per_dim = per_dim / y.var(2).clamp_min(1e-6)
     torch.testing.assert_close(per_dim.mean(1) + agent.beta * rec, losses.detach())
     for p, g in zip(params, want, strict=True):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)

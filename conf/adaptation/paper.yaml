@@ -25,6 +25,7 @@ normalise_input: false
 huber_delta: 1.0
 selection_ema: 0.02
 scale_free_selection: false
+scale_free_loss: false
 selection_margin: 0.1
 reinit_ratio: 0.0
 reinit_patience: 1000
