@@ -62,7 +62,9 @@ class AdaptationSettings:
     huber_delta: float = 1.0
     selection_ema: float = 0.02  # weight of the newest loss in each member's running loss
     scale_free_selection: bool = False  # score = translation loss / spread of the translations
-    scale_free_loss: bool = False  # train on that score too: shrinking μ toward a point gains nothing
+    # Train on that score too, so that shrinking μ toward a point gains nothing: true | false | auto
+    # (on with an exact forward model, the oracle; with a learned f it inflated μ: README).
+    scale_free_loss: bool | str = False
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
@@ -159,6 +161,8 @@ class GSRL:
         self.translator, self.s = translator, settings
         self.lookahead, self.beta = lookahead, beta
         self.rng = np.random.default_rng(seed)
+        exact = getattr(forward_model, "exact", False)  # the oracles' true dynamics say so
+        self.scale_free_loss = exact if settings.scale_free_loss == "auto" else bool(settings.scale_free_loss)
         env.action_space.seed(seed)
         members = translator.members
         self.target_mu: PopulationMLP = (
@@ -360,7 +364,7 @@ class GSRL:
         per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
         grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
         grad_target_y = grad_y  # ∂loss/∂y through the residual alone: minus the target's gradient
-        if s.scale_free_loss:
+        if self.scale_free_loss:
             grad_target_y, grad_y = self.scale_free_gradients(y, per_dim, grad_y)
         recon, hidden_decoder = tr.mu_inv.forward_columns(y)
         rec = nn.functional.huber_loss(recon, obs_columns.expand_as(recon), delta=delta, reduction="none")

@@ -142,6 +142,13 @@ def validate(cfg: DictConfig) -> None:
     for key in ("explore_hold", "pairs_per_window"):
         value = ad[key]
         _require(_is_int(value) and value >= 1, f"adaptation.{key}", value, "must be an integer >= 1")
+    scale_free = ad.scale_free_loss
+    _require(
+        isinstance(scale_free, bool) or scale_free == "auto",
+        "adaptation.scale_free_loss",
+        scale_free,
+        "allowed: true, false, auto",
+    )
     targets = ("recompute", "stored")
     _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
     _require(

@@ -316,6 +316,19 @@ def test_non_finite_loss_raises_diverged():
         agent.update()
 
 
+@pytest.mark.parametrize(
+    "setting, model, expected",
+    [("auto", "oracle", True), ("auto", "learned", False), (True, "learned", True), (False, "oracle", False)],
+)
+def test_scale_free_loss_auto_is_on_exactly_with_an_exact_forward_model(setting, model, expected):
+    """``scale_free_loss: auto`` trains on the scale-free loss with the oracles (``exact``) only; true and
+    false hold whatever the forward model."""
+    agent = make_agent("swap_scale", scale_free_loss=setting)
+    if model == "learned":  # any forward model that does not declare itself exact
+        agent = GSRL(agent.env, agent.policy, lambda o, a: o, agent.translator, agent.s, 5, beta=1.0, seed=0)
+    assert agent.scale_free_loss is expected
+
+
 def test_scale_free_score_ignores_shrinking_toward_a_point():
     """Shrinking translations by c (quadratic loss shrinks by c²) leaves the selection score unchanged."""
     torch.manual_seed(0)
@@ -408,7 +421,7 @@ def autograd_loss(agent: GSRL, idx: np.ndarray, k: np.ndarray) -> torch.Tensor:
     y = tr.encode(obs_plus)
     huber = torch.nn.functional.huber_loss
     per_dim = huber(y, target, delta=s.huber_delta, reduction="none").mean(1)
-    trans = (per_dim / y.var(1).clamp_min(1e-6) if s.scale_free_loss else per_dim).mean(1)
+    trans = (per_dim / y.var(1).clamp_min(1e-6) if agent.scale_free_loss else per_dim).mean(1)
     recon = tr.decode(y)
     target_recon = tr.standardise(obs_plus).expand_as(recon)
     rec = huber(recon, target_recon, delta=s.huber_delta, reduction="none").mean((1, 2))
@@ -446,7 +459,7 @@ def test_written_out_gradient_equals_autograd_of_equation_9(settings):
     for p in params:
         p.grad = None
     per_dim, rec, y = agent.loss_and_gradients(idx, k)
-    if agent.s.scale_free_loss:
+    if agent.scale_free_loss:
         per_dim = per_dim / y.var(2).clamp_min(1e-6)
     torch.testing.assert_close(per_dim.mean(1) + agent.beta * rec, losses.detach())
     for p, g in zip(params, want, strict=True):

@@ -181,6 +181,7 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
         ("adaptation.targets=stored", "adaptation.gradient"),
         ("adaptation.pairs_per_window=0", "adaptation.pairs_per_window"),
         ("adaptation.explore_hold=0", "adaptation.explore_hold"),
+        ("adaptation.scale_free_loss=sometimes", "adaptation.scale_free_loss"),
     ],
 )
 def test_validate_rejects_bad_values_naming_the_key(compose_cfg, override, key):

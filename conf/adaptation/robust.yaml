@@ -27,7 +27,7 @@ normalise_input: true
 huber_delta: 1.0
 selection_ema: 0.02
 scale_free_selection: true
-scale_free_loss: false
+scale_free_loss: auto   # on with the oracle (exact f), off with a learned f
 selection_margin: 0.1
 reinit_ratio: 2.0
 reinit_patience: 1000
