@@ -68,6 +68,7 @@ class AdaptationSettings:
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
+    acting_average: float = 0.0  # π acts through a Polyak average of μ at this rate per update (0: μ)
 
 
 class WindowBuffer:
@@ -170,6 +171,9 @@ class GSRL:
         )
         if settings.target_network != "off":
             self.target_mu.requires_grad_(False)
+        self.acting_mu: PopulationMLP = translator.mu
+        if settings.acting_average > 0:  # smooths the last updates' jitter out of what π reads
+            self.acting_mu = copy.deepcopy(translator.mu).requires_grad_(False)
         # The fused CPU kernel: one call for all parameters, ~3x cheaper than the foreach default here.
         self.optimiser = torch.optim.Adam(translator.parameters(), lr=settings.lr, fused=True)
         old_dim = translator.centre.shape[0]
@@ -207,13 +211,17 @@ class GSRL:
         if self.explore_left > 0:
             self.explore_left -= 1
             return self.explore_action
-        translated = partial(self.translator.translate, torch.from_numpy(obs[None]), self.selected)
+        translated = partial(self.translate, torch.from_numpy(obs[None]), self.selected)
         action, explored = epsilon_greedy(
             self.env.action_space, self.rng, self.s.epsilon, self.policy, translated
         )
         if explored:
             self.explore_action, self.explore_left = action, self.s.explore_hold - 1
         return action
+
+    def translate(self, obs_plus: torch.Tensor, member: int) -> torch.Tensor:
+        """One member's μ(o⁺) as π reads it, in acting and evaluation: through μ's acting copy."""
+        return self.translator.translate(obs_plus, member, self.acting_mu)
 
     def step(self) -> None:
         """One real env step, the windows it completes, and the scheduled updates."""
@@ -319,8 +327,9 @@ class GSRL:
         self.optimiser.step()
         self.updates += 1
         if self.s.target_network == "polyak":
-            with torch.no_grad():
-                torch._foreach_lerp_(list(self.target_mu.parameters()), list(tr.mu.parameters()), self.s.tau)
+            self._follow(self.target_mu, self.s.tau)
+        if self.acting_mu is not tr.mu:
+            self._follow(self.acting_mu, self.s.acting_average)
         if self.s.scale_free_selection:
             total = scale_free_score(per_dim, y.transpose(1, 2), rec, self.beta)
         self._select(total)
@@ -329,6 +338,11 @@ class GSRL:
             "loss/reconstruction": float(rec[self.selected]),
             "loss/total": float(total[self.selected]),
         }
+
+    @torch.no_grad()
+    def _follow(self, copy_mu: PopulationMLP, tau: float) -> None:
+        """Move a copy of μ (target, acting) a fraction tau toward the online weights."""
+        torch._foreach_lerp_(list(copy_mu.parameters()), list(self.translator.mu.parameters()), tau)
 
     @torch.no_grad()
     def loss_and_gradients(self, idx: np.ndarray, k: np.ndarray) -> tuple[torch.Tensor, ...]:
@@ -427,8 +441,9 @@ class GSRL:
         tr.mu.reset_members(stuck)
         tr.mu_inv.reset_members(stuck)
         with torch.no_grad():
-            for target, online in zip(self.target_mu.parameters(), tr.mu.parameters()):
-                target[stuck] = online[stuck]
+            for copy_mu in (self.target_mu, self.acting_mu):
+                for shadow, online in zip(copy_mu.parameters(), tr.mu.parameters()):
+                    shadow[stuck] = online[stuck]
         for p in tr.parameters():
             state = self.optimiser.state.get(p, {})
             for key in ("exp_avg", "exp_avg_sq"):
@@ -456,6 +471,7 @@ class GSRL:
             {
                 "translator": self.translator.state_dict(),
                 "target_mu": self.target_mu.state_dict(),
+                "acting_mu": self.acting_mu.state_dict(),
                 "optimiser": self.optimiser.state_dict(),
                 "buffer": vars(self.buffer),
                 "pending": self.pending,
@@ -472,6 +488,7 @@ class GSRL:
         state = copy.deepcopy(state)
         self.translator.load_state_dict(state["translator"])
         self.target_mu.load_state_dict(state["target_mu"])
+        self.acting_mu.load_state_dict(state["acting_mu"])
         self.optimiser.load_state_dict(state["optimiser"])
         for key, value in state["buffer"].items():  # arrays in place: views of them stay valid
             if isinstance(getattr(self.buffer, key), np.ndarray):

@@ -149,6 +149,8 @@ def validate(cfg: DictConfig) -> None:
         scale_free,
         "allowed: true, false, auto",
     )
+    average = ad.acting_average
+    _require(0 <= average <= 1, "adaptation.acting_average", average, "must be in [0, 1] (0: act through μ)")
     targets = ("recompute", "stored")
     _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
     _require(

@@ -168,7 +168,7 @@ class GSRLRun(TranslatorRun):
     def evaluate(self, evaluator: Evaluator) -> tuple[dict[str, Any], Actor]:
         """The acting translator's metrics (with ground-truth errors and losses) and π∘μ as an actor."""
         member = self.agent.selected
-        translate = lambda o: self.translator.translate(o, member)  # noqa: E731
+        translate = lambda o: self.agent.translate(o, member)  # noqa: E731
         metrics = {
             **evaluator.evaluate(translate),
             **self.agent.last_losses,
@@ -183,6 +183,12 @@ class GSRLRun(TranslatorRun):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])
         load_env_state(self.agent.env, self.spec, state["env"])
+
+    def save(self, path: Path) -> None:
+        """The translator as π reads it: μ's acting copy in place of the online weights."""
+        state = self.translator.state_dict()
+        state |= {f"mu.{key}": value for key, value in self.agent.acting_mu.state_dict().items()}
+        torch.save(state, path)
 
 
 def build_retrain(cfg: DictConfig, perturbation: Any) -> Retrain:

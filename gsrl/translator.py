@@ -136,10 +136,11 @@ class Translator(nn.Module):
         return self.to_old(self.encode(obs_plus))
 
     @torch.no_grad()
-    def translate(self, obs_plus: torch.Tensor, member: int) -> torch.Tensor:
-        """One member's translation (N, d) for acting and evaluation, without building all P."""
+    def translate(self, obs_plus: torch.Tensor, member: int, mu: PopulationMLP | None = None) -> torch.Tensor:
+        """One member's translation (N, d) for acting and evaluation, without building all P; with
+        ``mu``, through that copy of μ's weights (GSRL's acting average)."""
         x = self.standardise(obs_plus)
-        mu = self.mu
+        mu = self.mu if mu is None else mu
         h = torch.tanh(torch.addmm(mu.b1[member], x, mu.w1[member]))
         return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
 

@@ -281,6 +281,41 @@ def test_restart_reinitialises_only_stuck_members():
         torch.testing.assert_close(target[[1, 3]], online[[1, 3]])
 
 
+def test_restart_gives_the_acting_copy_the_fresh_weights():
+    """A restarted member's acting average starts from its fresh weights; the others' keep theirs."""
+    agent = make_agent(
+        population=3, acting_average=0.1, selection_ema=1.0, reinit_ratio=2.0, reinit_patience=1
+    )
+    with torch.no_grad():
+        for p in agent.acting_mu.parameters():
+            p.add_(1.0)
+    before = [p.detach().clone() for p in agent.acting_mu.parameters()]
+    agent._select(torch.tensor([1.0, 1.0, 9.0]))  # member 2 is > 2 × the best
+    for shadow, online, old in zip(agent.acting_mu.parameters(), agent.translator.mu.parameters(), before):
+        torch.testing.assert_close(shadow[2], online[2])
+        torch.testing.assert_close(shadow[:2], old[:2])
+
+
+def test_acting_average_follows_the_online_weights_and_is_what_pi_reads():
+    """With ``acting_average`` τ, each update moves the acting copy τ of the way to the new online
+    weights, and π acts through that copy; at 0 the copy is μ itself."""
+    plain = make_agent()
+    assert plain.acting_mu is plain.translator.mu
+    agent = make_agent("swap_scale", population=2, acting_average=0.25, epsilon=0.0, learning_starts=40)
+    for _ in range(60):
+        agent.step()
+    before = [p.detach().clone() for p in agent.acting_mu.parameters()]
+    agent.update()
+    for shadow, online, old in zip(agent.acting_mu.parameters(), agent.translator.mu.parameters(), before):
+        torch.testing.assert_close(shadow, old + 0.25 * (online - old))
+        assert not torch.equal(shadow, online)
+    obs = np.random.default_rng(0).uniform([-0.14, -0.6], [0.14, 0.3], (50, 2)).astype(np.float32)
+    averaged = agent.translator.translate(torch.from_numpy(obs), 1, agent.acting_mu)
+    agent.selected = 1
+    want = MountainCarHeuristic().act(averaged)
+    np.testing.assert_array_equal([agent.act(o) for o in obs], want.numpy())
+
+
 def test_acting_uses_the_selected_member():
     """a_t = π(μ_selected(o⁺_t)) when ε = 0."""
     agent = make_agent("swap_scale", population=3, epsilon=0.0, learning_starts=10_000)

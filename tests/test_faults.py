@@ -88,10 +88,10 @@ def metrics_rows(out: Path) -> list[dict]:
     "settings",
     [
         {},
-        {"target_network": "off", "gradient": "full"},
+        {"target_network": "off", "gradient": "full", "acting_average": 0.05},
         {"targets": "stored", "target_network": "hard", "target_update_every": 40, "normalise_input": False},
     ],
-    ids=["recompute-polyak", "recompute-full", "stored-hard"],
+    ids=["recompute-polyak", "recompute-full-acting-average", "stored-hard"],
 )
 def test_loop_continues_from_its_state_dict_exactly(settings):
     """A new loop loaded with another's state (and its env's) then runs exactly as the original goes on."""
@@ -114,8 +114,9 @@ def test_loop_continues_from_its_state_dict_exactly(settings):
     assert resumed.selected == original.selected and resumed.restarts == original.restarts
     for key, value in original.translator.state_dict().items():
         assert torch.equal(resumed.translator.state_dict()[key], value), key
-    for key, value in original.target_mu.state_dict().items():
-        assert torch.equal(resumed.target_mu.state_dict()[key], value), key
+    for copy_mu in ("target_mu", "acting_mu"):
+        for key, value in getattr(original, copy_mu).state_dict().items():
+            assert torch.equal(getattr(resumed, copy_mu).state_dict()[key], value), (copy_mu, key)
     assert (resumed.buffer.future == original.buffer.future).all()
     assert original.buffer.size == resumed.buffer.size
 

@@ -151,3 +151,20 @@ def test_learned_forward_model_takes_continuous_actions(compose_cfg):
     model = instantiate(cfg.forward_model)(policy=instantiate(cfg.policy), policy_key={"h": 1})
     out = model(torch.zeros(5, 3), torch.ones(5, 1))
     assert out.shape == (5, 3) and model.net[0].in_features == 4
+
+
+def test_saved_translator_is_the_one_pi_acts_through(compose_cfg, tmp_path):
+    """With an acting average, translator.pt holds μ's acting copy (what was evaluated), and the
+    decoder and input statistics as trained."""
+    from gsrl.pipeline import GSRLRun, build, build_policy
+
+    cfg = compose_cfg(*FAST, "adaptation.acting_average=0.1", "adaptation.learning_starts=50")
+    runner = GSRLRun(cfg, build_policy(cfg), build(cfg.perturbation))
+    runner.train(120, lambda: None)
+    runner.save(tmp_path / "translator.pt")
+    saved = torch.load(tmp_path / "translator.pt")
+    acting, online = runner.agent.acting_mu.state_dict(), runner.translator.state_dict()
+    assert not torch.equal(acting["w1"], online["mu.w1"])  # the copy lags the online weights
+    for key, value in online.items():
+        want = acting[key.removeprefix("mu.")] if key.startswith("mu.") else value
+        assert torch.equal(saved[key], want), key

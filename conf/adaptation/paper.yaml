@@ -29,3 +29,4 @@ scale_free_loss: false
 selection_margin: 0.1
 reinit_ratio: 0.0
 reinit_patience: 1000
+acting_average: 0.0
