@@ -68,7 +68,12 @@ class AdaptationSettings:
     selection_margin: float = 0.1  # switch acting member only if the new one is this much better
     reinit_ratio: float = 0.0  # restart members whose running loss > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
-    acting_average: float = 0.0  # π acts through a Polyak average of μ at this rate per update (0: μ)
+    # π acts through a Polyak average of μ at this rate per update (0: through μ itself) | auto:
+    # LEARNED_F_ACTING_AVERAGE with a learned f, whose errors make μ's fit jitter; 0 with an exact one.
+    acting_average: float | str = 0.0
+
+
+LEARNED_F_ACTING_AVERAGE = 0.005  # acting_average=auto with a learned f (README, "Robust recovery")
 
 
 class WindowBuffer:
@@ -164,6 +169,10 @@ class GSRL:
         self.rng = np.random.default_rng(seed)
         exact = getattr(forward_model, "exact", False)  # the oracles' true dynamics say so
         self.scale_free_loss = exact if settings.scale_free_loss == "auto" else bool(settings.scale_free_loss)
+        auto_average = 0.0 if exact else LEARNED_F_ACTING_AVERAGE
+        self.acting_rate = (
+            auto_average if settings.acting_average == "auto" else float(settings.acting_average)
+        )
         env.action_space.seed(seed)
         members = translator.members
         self.target_mu: PopulationMLP = (
@@ -172,7 +181,7 @@ class GSRL:
         if settings.target_network != "off":
             self.target_mu.requires_grad_(False)
         self.acting_mu: PopulationMLP = translator.mu
-        if settings.acting_average > 0:  # smooths the last updates' jitter out of what π reads
+        if self.acting_rate > 0:  # smooths the last updates' jitter out of what π reads
             self.acting_mu = copy.deepcopy(translator.mu).requires_grad_(False)
         # The fused CPU kernel: one call for all parameters, ~3x cheaper than the foreach default here.
         self.optimiser = torch.optim.Adam(translator.parameters(), lr=settings.lr, fused=True)
@@ -329,7 +338,7 @@ class GSRL:
         if self.s.target_network == "polyak":
             self._follow(self.target_mu, self.s.tau)
         if self.acting_mu is not tr.mu:
-            self._follow(self.acting_mu, self.s.acting_average)
+            self._follow(self.acting_mu, self.acting_rate)
         if self.s.scale_free_selection:
             total = scale_free_score(per_dim, y.transpose(1, 2), rec, self.beta)
         self._select(total)

@@ -150,7 +150,12 @@ def validate(cfg: DictConfig) -> None:
         "allowed: true, false, auto",
     )
     average = ad.acting_average
-    _require(0 <= average <= 1, "adaptation.acting_average", average, "must be in [0, 1] (0: act through μ)")
+    _require(
+        average == "auto" or (_is_number(average) and 0 <= average <= 1),
+        "adaptation.acting_average",
+        average,
+        "must be auto or a number in [0, 1] (0: act through μ)",
+    )
     targets = ("recompute", "stored")
     _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
     _require(

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, scale_free_score
+from gsrl.adaptation import GSRL, LEARNED_F_ACTING_AVERAGE, AdaptationSettings, Diverged, scale_free_score
 from gsrl.dynamics import MountainCarOracle, rollout, rollout_prefix
 from gsrl.envs import env_spec, make_env
 from gsrl.perturbations import Identity, Linear
@@ -352,16 +352,24 @@ def test_non_finite_loss_raises_diverged():
 
 
 @pytest.mark.parametrize(
-    "setting, model, expected",
-    [("auto", "oracle", True), ("auto", "learned", False), (True, "learned", True), (False, "oracle", False)],
+    "setting, model, scale_free, average",
+    [
+        ("auto", "oracle", True, 0.0),
+        ("auto", "learned", False, LEARNED_F_ACTING_AVERAGE),
+        (True, "learned", True, 0.3),
+        (False, "oracle", False, 0.3),
+    ],
 )
-def test_scale_free_loss_auto_is_on_exactly_with_an_exact_forward_model(setting, model, expected):
-    """``scale_free_loss: auto`` trains on the scale-free loss with the oracles (``exact``) only; true and
-    false hold whatever the forward model."""
-    agent = make_agent("swap_scale", scale_free_loss=setting)
+def test_auto_settings_follow_whether_the_forward_model_is_exact(setting, model, scale_free, average):
+    """``auto``: the scale-free loss with the oracles (``exact``) only, the acting average with a
+    learned f only; explicit values hold whatever the forward model."""
+    acting = "auto" if setting == "auto" else 0.3
+    agent = make_agent("swap_scale", scale_free_loss=setting, acting_average=acting)
     if model == "learned":  # any forward model that does not declare itself exact
         agent = GSRL(agent.env, agent.policy, lambda o, a: o, agent.translator, agent.s, 5, beta=1.0, seed=0)
-    assert agent.scale_free_loss is expected
+    assert agent.scale_free_loss is scale_free
+    assert agent.acting_rate == average
+    assert (agent.acting_mu is agent.translator.mu) == (average == 0.0)
 
 
 def test_scale_free_score_ignores_shrinking_toward_a_point():

@@ -182,6 +182,8 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
         ("adaptation.pairs_per_window=0", "adaptation.pairs_per_window"),
         ("adaptation.explore_hold=0", "adaptation.explore_hold"),
         ("adaptation.scale_free_loss=sometimes", "adaptation.scale_free_loss"),
+        ("adaptation.acting_average=1.5", "adaptation.acting_average"),
+        ("adaptation.acting_average=often", "adaptation.acting_average"),
     ],
 )
 def test_validate_rejects_bad_values_naming_the_key(compose_cfg, override, key):

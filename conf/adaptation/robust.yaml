@@ -31,4 +31,4 @@ scale_free_loss: auto   # on with the oracle (exact f), off with a learned f
 selection_margin: 0.1
 reinit_ratio: 2.0
 reinit_patience: 1000
-acting_average: 0.0
+acting_average: auto   # 0.005 with a learned f, off with the oracle
