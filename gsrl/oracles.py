@@ -20,8 +20,8 @@ class MountainCarOracle:
     """MountainCar-v0's true dynamics, from gymnasium's equations: one step in torch, rollouts in numba."""
 
     force, gravity, max_speed = 0.001, 0.0025, 0.07
-    exact = True  # adaptation.scale_free_loss=auto: on
     min_position, max_position = -1.2, 0.6
+    exact = True  # the true dynamics, for the robust preset's auto settings (GSRL.__init__)
 
     def __call__(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         position, velocity = obs[..., 0], obs[..., 1]
@@ -102,7 +102,7 @@ class _MountainCarRollout(torch.autograd.Function):
 class NumpyOracle:
     """Torch in and out, numpy float64 inside: these tiny element-wise ops cost ~5x less in numpy."""
 
-    exact = True  # adaptation.scale_free_loss=auto: on
+    exact = True  # the true dynamics, for the robust preset's auto settings (GSRL.__init__)
 
     def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         raise NotImplementedError
