@@ -21,6 +21,10 @@ from gsrl.pipeline import GSRLRun, build, build_policy
 
 VARIANTS: dict[str, tuple[list[str], bool]] = {
     "the defaults (gradient=full, fused Adam, pairs_per_window=4)": ([], True),
+    "scale_free_loss=false, acting_average=0 (the defaults at commit 3a20e0b)": (
+        ["adaptation.scale_free_loss=false", "adaptation.acting_average=0"],
+        True,
+    ),
     "gradient=semi with a Polyak target (the defaults before 2026-12-15)": (
         ["adaptation.gradient=semi", "adaptation.target_network=polyak"],
         True,
