@@ -450,7 +450,7 @@ class GSRL:
         tr.mu.reset_members(stuck)
         tr.mu_inv.reset_members(stuck)
         with torch.no_grad():
-            for copy_mu in (self.target_mu, self.acting_mu):
+            for copy_mu in [m for m in (self.target_mu, self.acting_mu) if m is not tr.mu]:  # copies only
                 for shadow, online in zip(copy_mu.parameters(), tr.mu.parameters()):
                     shadow[stuck] = online[stuck]
         for p in tr.parameters():
