@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 
 import torch
 
@@ -19,29 +20,38 @@ from gsrl.adaptation import GSRL
 from gsrl.bench import compose
 from gsrl.pipeline import GSRLRun, build, build_policy
 
-VARIANTS: dict[str, tuple[list[str], bool]] = {
-    "the defaults (gradient=full, fused Adam, pairs_per_window=4)": ([], True),
+Optimiser = Callable[[GSRL], torch.optim.Optimizer]  # an Adam to replace the loop's own FusedAdam
+
+VARIANTS: dict[str, tuple[list[str], Optimiser | None]] = {
+    "the defaults (gradient=full, FusedAdam, pairs_per_window=4)": ([], None),
     "scale_free_loss=false, acting_average=0 (the defaults at commit 3a20e0b)": (
         ["adaptation.scale_free_loss=false", "adaptation.acting_average=0"],
-        True,
+        None,
     ),
     "gradient=semi with a Polyak target (the defaults before 2026-12-15)": (
         ["adaptation.gradient=semi", "adaptation.target_network=polyak"],
-        True,
+        None,
     ),
-    "PyTorch's default (foreach) Adam": ([], False),
-    "population=4": (["adaptation.population=4"], True),
-    "train_freq=2": (["adaptation.train_freq=2"], True),
-    "train_freq=4": (["adaptation.train_freq=4"], True),
+    "torch.optim.Adam(fused=True), stepped by Optimizer.step": (
+        [],
+        lambda agent: torch.optim.Adam(agent.translator.parameters(), lr=agent.s.lr, fused=True),
+    ),
+    "PyTorch's default (foreach) Adam": (
+        [],
+        lambda agent: torch.optim.Adam(agent.translator.parameters(), lr=agent.s.lr),
+    ),
+    "population=4": (["adaptation.population=4"], None),
+    "train_freq=2": (["adaptation.train_freq=2"], None),
+    "train_freq=4": (["adaptation.train_freq=4"], None),
 }
 
 
-def warmed_loop(overrides: list[str], fused: bool) -> GSRL:
-    """An adaptation loop past learning_starts, optionally with the unfused Adam for comparison."""
+def warmed_loop(overrides: list[str], optimiser: Optimiser | None) -> GSRL:
+    """An adaptation loop past learning_starts, optionally with another Adam for comparison."""
     cfg = compose(["logger=none", *overrides])
     agent = GSRLRun(cfg, build_policy(cfg), build(cfg.perturbation)).agent
-    if not fused:
-        agent.optimiser = torch.optim.Adam(agent.translator.parameters(), lr=agent.s.lr)
+    if optimiser is not None:
+        agent.optimiser = optimiser(agent)
     for _ in range(300):
         agent.step()
     return agent
@@ -58,7 +68,7 @@ def steps_per_second(agent: GSRL, steps: int = 1500) -> float:
 def main(overrides: list[str]) -> None:
     torch.set_num_threads(1)
     base = overrides or ["policy=heuristic", "forward_model=oracle"]
-    loops = {name: warmed_loop(base + extra, fused) for name, (extra, fused) in VARIANTS.items()}
+    loops = {name: warmed_loop(base + extra, opt) for name, (extra, opt) in VARIANTS.items()}
     rates: dict[str, list[float]] = {name: [] for name in loops}
     for _ in range(3):
         for name, agent in loops.items():
