@@ -450,6 +450,22 @@ def forward_model_errors(
 
 
 INFERENCE_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+BF16_UNITS = ("amx_bf16", "avx512_bf16")  # CPU features with bfloat16 matmul instructions
+
+
+def inference_dtype(dtype: str) -> torch.dtype:
+    """``forward_model.dtype`` as a torch dtype. ``auto`` is bfloat16 only on a CPU with bfloat16
+    instructions (AMX or AVX512-BF16): without them oneDNN emulates it, and a 128×256 by 256×256
+    matmul took 1.08 ms against 0.18 ms in float32 on an AVX-512 Xeon that has neither."""
+    if dtype == "auto":
+        capabilities = getattr(torch.cpu, "get_capabilities", dict)()  # torch >= 2.6; else float32
+        return torch.bfloat16 if any(capabilities.get(unit) for unit in BF16_UNITS) else torch.float32
+    if dtype not in INFERENCE_DTYPES:
+        from gsrl.config import ConfigError
+
+        allowed = ["auto", *sorted(INFERENCE_DTYPES)]
+        raise ConfigError(f"forward_model.dtype={dtype!r} is invalid: allowed: {allowed}")
+    return INFERENCE_DTYPES[dtype]
 
 
 def learned(
@@ -471,14 +487,11 @@ def learned(
 ) -> LearnedForwardModel:
     """The cached learned forward model for this exact configuration, trained on first use (in
     float32) and folded for rollouts; ``dtype`` is the precision its hidden layers then run in
-    (bfloat16 on a CPU with bf16 matrix units: the robust loop 1.5x faster, the DQN π's model's
-    λ = 10 error 0.0276 -> 0.0278 on a run's validation transitions)."""
-    if dtype not in INFERENCE_DTYPES:
-        from gsrl.config import ConfigError
-
-        raise ConfigError(f"forward_model.dtype={dtype!r} is invalid: allowed: {sorted(INFERENCE_DTYPES)}")
+    (bfloat16 on a CPU with AMX: the robust loop 1.5x faster, the DQN π's model's λ = 10 error
+    0.0276 -> 0.0278 on a run's validation transitions; ``auto``: see :func:`inference_dtype`)."""
     key = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir", "dtype")}
     key["policy"] = policy_key
+    net_dtype = inference_dtype(dtype)  # before training: a bad value fails at once
 
     def build(path: Path) -> None:
         data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
@@ -496,7 +509,7 @@ def learned(
     found = (blob["obs_dim"], blob.get("action_dim", 0))
     model = LearnedForwardModel(want[0], policy.n_actions, hidden, layers, want[1])
     load_cached_weights(model, blob["state_dict"], found, want, path, cache_dir, env_id)
-    model.net.to(INFERENCE_DTYPES[dtype])
+    model.net.to(net_dtype)
     return model.eval().requires_grad_(False).fold()
 
 

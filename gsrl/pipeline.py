@@ -152,7 +152,8 @@ class GSRLRun(TranslatorRun):
         )
 
     def diagnostics(self) -> dict[str, Any]:
-        """The forward model's 1- and λ-step errors on fresh transitions of the source policy."""
+        """The forward model's 1- and λ-step errors on fresh transitions of the source policy, and
+        what the ``auto`` settings resolved to (they follow f and the CPU, not the config alone)."""
         cfg = self.cfg
         validation = collect_transitions(
             cfg.env.id,
@@ -163,7 +164,14 @@ class GSRLRun(TranslatorRun):
             cfg.env.full_state_init,
         )
         half_range = self.translator.half_range.numpy()
-        return forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range)
+        resolved: dict[str, Any] = {
+            "adaptation/scale_free_loss": self.agent.scale_free_loss,
+            "adaptation/acting_average": self.agent.acting_rate,
+        }
+        net = getattr(self.forward_model, "net", None)  # a learned f: the precision its layers run in
+        if net is not None:
+            resolved["forward_model/dtype"] = str(net[0].weight.dtype).removeprefix("torch.")
+        return {**forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range), **resolved}
 
     def evaluate(self, evaluator: Evaluator) -> tuple[dict[str, Any], Actor]:
         """The acting translator's metrics (with ground-truth errors and losses) and π∘μ as an actor."""

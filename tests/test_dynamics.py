@@ -16,6 +16,7 @@ from gsrl.dynamics import (
     Transitions,
     collect_transitions,
     forward_model_errors,
+    inference_dtype,
     learned,
     lookahead_windows,
     oracle,
@@ -249,7 +250,9 @@ def test_learned_forward_model_is_cached(tmp_path):
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 1
     learned(ENV, policy, **{**kwargs, "epochs": 2})
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2
-    allowed = r"^forward_model.dtype='float16' is invalid: allowed: \['bfloat16', 'float32'\]$"
+    assert learned(ENV, policy, **kwargs, dtype="auto").net[0].weight.dtype == inference_dtype("auto")
+    assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2  # auto: same entries
+    allowed = r"^forward_model.dtype='float16' is invalid: allowed: \['auto', 'bfloat16', 'float32'\]$"
     with pytest.raises(ConfigError, match=allowed):
         learned(ENV, policy, **kwargs, dtype="float16")
 
@@ -297,3 +300,19 @@ def test_a_cached_forward_model_that_does_not_fit_the_env_is_a_one_line_error(tm
         learned(ENV, policy, **kwargs)
     message = str(err.value)
     assert "\n" not in message and "cache_dir=" in message and str(entry.parent) in message
+
+
+@pytest.mark.parametrize(
+    ("capabilities", "want"),
+    [
+        ({"amx_bf16": True, "avx512_bf16": True}, torch.bfloat16),  # e.g. Sapphire Rapids
+        ({"amx_bf16": False, "avx512_bf16": True}, torch.bfloat16),
+        ({"amx_bf16": False, "avx512_bf16": False, "avx512_f": True}, torch.float32),  # emulated bf16
+        ({}, torch.float32),
+    ],
+)
+def test_auto_dtype_is_bfloat16_only_on_cpus_with_bfloat16_instructions(monkeypatch, capabilities, want):
+    """forward_model.dtype=auto reads the CPU's features (here as another CPU would report them)."""
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: capabilities)
+    assert inference_dtype("auto") == want
+    assert inference_dtype("float32") == torch.float32 and inference_dtype("bfloat16") == torch.bfloat16

@@ -33,6 +33,7 @@ from gsrl.checkpoint import (
     set_global_rng_state,
 )
 from gsrl.config import ConfigError
+from gsrl.dynamics import inference_dtype
 from gsrl.pipeline import run
 
 pytestmark = pytest.mark.slow
@@ -296,7 +297,11 @@ def test_parallel_sweep_builds_a_shared_artifact_once(launch, tmp_path):
     assert len(list((cache / "forward_model").glob("*/model.pt"))) == 1
     assert not list((cache / "forward_model").glob(".tmp-*"))
     assert len({line.split("forward_model/")[1][:16] for line in built + used}) == 1  # one artifact
-    assert all(summary_numbers(job)["status"] == "finished" for job in sweep.iterdir() if job.is_dir())
+    summaries = [summary_numbers(job) for job in sweep.iterdir() if job.is_dir()]
+    assert all(summary["status"] == "finished" for summary in summaries)
+    # the auto settings as resolved for a learned f on this CPU
+    dtype = str(inference_dtype("auto")).removeprefix("torch.")
+    assert {(s["adaptation/acting_average"], s["forward_model/dtype"]) for s in summaries} == {(0.005, dtype)}
 
 
 def test_kill_mid_build_leaves_nothing_to_load_and_a_later_job_rebuilds(launch, tmp_path):

@@ -53,6 +53,9 @@ def test_translator_learns_swap_scale_without_ground_truth(compose_cfg, tmp_path
     assert summary["final_gt_error"] == pytest.approx(float(last["translator/gt_error"]))
     assert float(first["eval/agreement"]) < 0.6 and float(last["eval/agreement"]) > 0.9
     assert float(last["eval/return"]) > float(first["eval/return"]) + 40
+    # the auto settings as resolved for the oracle (exact f), in the summary
+    assert summary["adaptation/scale_free_loss"] is True and summary["adaptation/acting_average"] == 0.0
+    assert "forward_model/dtype" not in summary
 
 
 def test_run_writes_outputs_and_is_reproducible(compose_cfg, tmp_path):

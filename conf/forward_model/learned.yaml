@@ -14,4 +14,4 @@ lr: 0.001
 epochs: 30
 batch_size: 256
 seed: 0
-dtype: bfloat16   # hidden layers' precision at run time: bfloat16 (loop 1.5x faster, λ-step error +1 %) | float32
+dtype: auto   # hidden layers' precision at run time: auto (bfloat16 on a CPU with AMX or AVX512-BF16, else float32) | bfloat16 | float32
