@@ -156,6 +156,19 @@ def ratio_lines(results: dict[str, dict[str, Any]], ratios: dict[str, float | No
     return lines
 
 
+def machine() -> str:
+    """Where the figures were measured: the loop's speed depends on the CPU, on its bfloat16
+    instructions above all (README, Throughput)."""
+    import torch
+
+    from gsrl.dynamics import BF16_UNITS
+
+    capabilities = getattr(torch.cpu, "get_capabilities", dict)()
+    name = capabilities.get("cpu_name") or platform.processor() or "unknown CPU"
+    units = [unit for unit in BF16_UNITS if capabilities.get(unit)] or ["none"]
+    return f"{platform.machine()}, {os.cpu_count()} cores, {name}, bfloat16 units: {', '.join(units)}"
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -239,7 +252,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     results = {name: aggregate(s) for name, s in summaries.items()}
     report = {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine(),
         "workers": args.workers,
         "base_overrides": base,
         "total_wall_s": time.perf_counter() - started,

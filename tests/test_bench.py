@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -26,6 +27,7 @@ def test_tiny_benchmark_reports_what_its_jobs_wrote(tmp_path):
     assert result["seeds"] == 2 and result["failed_jobs"] == 0
     [run_dir] = list(tmp_path.iterdir())
     assert json.loads((run_dir / "bench.json").read_text())["results"] == report["results"]
+    assert f"{os.cpu_count()} cores" in report["machine"] and "bfloat16 units: " in report["machine"]
     for seed, row in enumerate(report["per_seed"]["heuristic+oracle"]):
         summary = json.loads(Path(run_dir / "heuristic+oracle" / f"seed{seed}" / "summary.json").read_text())
         assert row["final_return"] == summary["final_return"]
