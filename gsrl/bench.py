@@ -159,14 +159,11 @@ def ratio_lines(results: dict[str, dict[str, Any]], ratios: dict[str, float | No
 def machine() -> str:
     """Where the figures were measured: the loop's speed depends on the CPU, on its bfloat16
     instructions above all (README, Throughput)."""
-    import torch
+    from gsrl.dynamics import bf16_units, cpu_capabilities
 
-    from gsrl.dynamics import BF16_UNITS
-
-    capabilities = getattr(torch.cpu, "get_capabilities", dict)()
-    name = capabilities.get("cpu_name") or platform.processor() or "unknown CPU"
-    units = [unit for unit in BF16_UNITS if capabilities.get(unit)] or ["none"]
-    return f"{platform.machine()}, {os.cpu_count()} cores, {name}, bfloat16 units: {', '.join(units)}"
+    name = cpu_capabilities().get("cpu_name") or platform.processor() or "unknown CPU"
+    units = ", ".join(bf16_units()) or "none"
+    return f"{platform.machine()}, {os.cpu_count()} cores, {name}, bfloat16 units: {units}"
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

@@ -453,13 +453,23 @@ INFERENCE_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 BF16_UNITS = ("amx_bf16", "avx512_bf16")  # CPU features with bfloat16 matmul instructions
 
 
+def cpu_capabilities() -> dict[str, Any]:
+    """This CPU's features and name as torch reports them (torch >= 2.6; older: none known)."""
+    return getattr(torch.cpu, "get_capabilities", dict)()
+
+
+def bf16_units() -> list[str]:
+    """This CPU's bfloat16 matmul features: where ``forward_model.dtype=auto`` picks bfloat16."""
+    capabilities = cpu_capabilities()
+    return [unit for unit in BF16_UNITS if capabilities.get(unit)]
+
+
 def inference_dtype(dtype: str) -> torch.dtype:
     """``forward_model.dtype`` as a torch dtype. ``auto`` is bfloat16 only on a CPU with bfloat16
     instructions (AMX or AVX512-BF16): without them oneDNN emulates it, and a 128×256 by 256×256
     matmul took 1.08 ms against 0.18 ms in float32 on an AVX-512 Xeon that has neither."""
     if dtype == "auto":
-        capabilities = getattr(torch.cpu, "get_capabilities", dict)()  # torch >= 2.6; else float32
-        return torch.bfloat16 if any(capabilities.get(unit) for unit in BF16_UNITS) else torch.float32
+        return torch.bfloat16 if bf16_units() else torch.float32
     if dtype not in INFERENCE_DTYPES:
         from gsrl.config import ConfigError
 
