@@ -257,7 +257,8 @@ class GSRL:
         """a_t = π(μ(o⁺_t)) with the acting member, ε-greedy; a random action may be held a while.
 
         Held actions push the state further off the closed loop's own flow, along which a μ shifted in
-        time is nearly as consistent as the true one (on MountainCar it did not help: README)."""
+        time is nearly as consistent as the true one (on MountainCar it did not help:
+        benchmarks/README.md)."""
         if self.explore_left > 0:
             self.explore_left -= 1
             return self.explore_action

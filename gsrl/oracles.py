@@ -44,7 +44,8 @@ def mountain_car_kernels() -> tuple[Callable[..., None], Callable[..., None]]:
     layout of the arguments seen, e.g. a contiguous or a sliced action array).
 
     A row's steps are scalar float64 arithmetic in a loop: in numpy each of the ~17 ops per step is a
-    separate call over the batch, which made this rollout a fifth of an update (README, Throughput)."""
+    separate call over the batch, which made this rollout a fifth of an update (benchmarks/README.md,
+    Throughput)."""
     import numba
 
     f = MountainCarOracle

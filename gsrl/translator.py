@@ -49,7 +49,7 @@ class PopulationMLP(nn.Module):
         the output (P, d_out, N) and the hidden layer (P, H, N) that :meth:`backward_columns` needs.
 
         With rows as columns, the matmuls of a 2-wide output layer and of its weight gradient run
-        ~3x faster than in (P, N, d) (README, Throughput)."""
+        ~3x faster than in (P, N, d) (benchmarks/README.md, Throughput)."""
         h = torch.tanh(torch.baddbmm(self.b1.transpose(1, 2), self.w1.transpose(1, 2), self.per_member(x)))
         return torch.baddbmm(self.b2.transpose(1, 2), self.w2.transpose(1, 2), h), h
 
