@@ -114,7 +114,8 @@ def test_policy_map_checkpoints_are_evaluation_steps(steps, every, maps):
 def test_redundant_sensors_change_the_dimension_end_to_end(compose_cfg, tmp_path):
     """o⁺ ∈ R⁴ (three mixed sensors, one dead) for o ∈ R²: μ maps 4 -> 2 and learns from f alone."""
     # The semi-gradient: with the default full gradient, seeds 1 and 2 of 0-5 stall at a grid error
-    # of 0.3-0.4 on this family (heuristic π, 4,000 steps; README, "Robust recovery").
+    # of 0.3-0.4 on this family (heuristic π, 4,000 steps; benchmarks/README.md, "How the robust
+    # defaults were found").
     semi = ["adaptation.gradient=semi", "adaptation.target_network=polyak"]
     cfg = compose_cfg(*FAST, *semi, "perturbation=redundant", "steps=2000", "eval_every=1000", "seed=1")
     summary = run(cfg, output_dir=tmp_path / "out")
