@@ -43,6 +43,10 @@ VARIANTS: dict[str, tuple[list[str], Optimiser | None]] = {
     "population=4": (["adaptation.population=4"], None),
     "train_freq=2": (["adaptation.train_freq=2"], None),
     "train_freq=4": (["adaptation.train_freq=4"], None),
+    "no updates (learning_starts past the run): acting, env and windows only": (
+        ["adaptation.learning_starts=1000000000"],
+        None,
+    ),
 }
 
 
