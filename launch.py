@@ -12,7 +12,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from gsrl.config import ConfigError, register_configs
+from gsrl.config import register_configs
+from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 from gsrl.report import print_summary
 

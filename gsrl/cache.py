@@ -21,7 +21,7 @@ from typing import Any
 
 from filelock import FileLock
 
-from gsrl.config import ConfigError
+from gsrl.files import writable_dir
 
 log = logging.getLogger(__name__)
 
@@ -30,18 +30,6 @@ def config_hash(key: dict[str, Any]) -> str:
     """Stable short hash of a JSON-able config."""
     blob = json.dumps(key, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
-
-
-def writable_dir(path: str | Path, key: str) -> Path:
-    """Create ``path`` if needed and fail in one line if it cannot be written."""
-    path = Path(path).expanduser()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"{key}={str(path)!r} is not writable ({exc.strerror})") from None
-    return path
 
 
 @contextmanager

@@ -11,7 +11,6 @@ needs no state: its episodes are reset with fixed seeds.
 from __future__ import annotations
 
 import json
-import os
 import random
 from pathlib import Path
 from typing import Any
@@ -20,8 +19,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gsrl.config import ConfigError
-from gsrl.envs import EnvSpec
+from gsrl.errors import ConfigError
+from gsrl.files import atomic_write
+from gsrl.specs import EnvSpec
 
 CHECKPOINT = "checkpoint.pt"
 # Keys a resumed job may change: they do not enter the run's numbers (cache_dir also where interpolated).
@@ -30,13 +30,9 @@ FINAL_STATUSES = ("finished", "diverged")
 
 
 def save_atomic(path: Path, state: dict[str, Any]) -> None:
-    """Write the checkpoint beside its final name, then rename: readers never see half a file."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with tmp.open("wb") as fh:
+    """Write the checkpoint atomically: a kill mid-write leaves the previous checkpoint intact."""
+    with atomic_write(path, binary=True) as fh:
         torch.save(state, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def load(path: Path) -> dict[str, Any]:

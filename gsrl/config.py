@@ -12,9 +12,8 @@ from hydra.core.config_store import ConfigStore
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-
-class ConfigError(ValueError):
-    """A bad configuration value; its message is one line naming the key, the value and what is allowed."""
+from gsrl.errors import ConfigError
+from gsrl.files import writable_dir
 
 
 @dataclass
@@ -75,8 +74,6 @@ class OutputDirCheck(Callback):
 
     @staticmethod
     def _check(path: str, key: str) -> None:
-        from gsrl.cache import writable_dir
-
         try:
             writable_dir(path, key)
         except ConfigError as exc:

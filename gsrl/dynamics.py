@@ -19,6 +19,7 @@ from tqdm.auto import tqdm
 
 from gsrl.cache import cached_artifact
 from gsrl.envs import make_env
+from gsrl.errors import ConfigError
 from gsrl.oracles import ORACLES, MountainCarOracle  # noqa: F401  (re-exported)
 from gsrl.policies import Policy, env_action, random_action
 
@@ -36,8 +37,6 @@ def oracle(
     cache_dir: str | None = None,
 ) -> ForwardModel:
     """The true-dynamics forward model of ``env_id`` (needs no data, so ignores the policy)."""
-    from gsrl.config import ConfigError
-
     if env_id not in ORACLES:
         raise ConfigError(
             f"forward_model=oracle has no true dynamics for env.id={env_id!r}; allowed: {sorted(ORACLES)}"
@@ -335,8 +334,6 @@ def collect_transitions(
 
 def split_by_episode(data: Transitions, holdout: float) -> tuple[Transitions, Transitions]:
     """Hold out the last episodes, so λ-step validation windows are unseen trajectories."""
-    from gsrl.config import ConfigError
-
     episodes = int(data.episode.max()) + 1
     if episodes < 2:
         raise ConfigError(
@@ -471,8 +468,6 @@ def inference_dtype(dtype: str) -> torch.dtype:
     if dtype == "auto":
         return torch.bfloat16 if bf16_units() else torch.float32
     if dtype not in INFERENCE_DTYPES:
-        from gsrl.config import ConfigError
-
         allowed = ["auto", *sorted(INFERENCE_DTYPES)]
         raise ConfigError(f"forward_model.dtype={dtype!r} is invalid: allowed: {allowed}")
     return INFERENCE_DTYPES[dtype]
@@ -532,8 +527,6 @@ def load_cached_weights(
             raise RuntimeError(f"dims {found}, the env has {want}")
         model.load_state_dict(state_dict)
     except RuntimeError as exc:
-        from gsrl.config import ConfigError
-
         raise ConfigError(
             f"cache_dir={cache_dir!r} holds a {path.parent.parent.name} that does not fit env.id={env_id!r} "
             f"({str(exc).splitlines()[0]}): delete {path.parent} to rebuild it"

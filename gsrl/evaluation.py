@@ -12,9 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from gsrl.envs import EnvSpec, make_env
+from gsrl.envs import make_env
 from gsrl.perturbations import ObsFn
 from gsrl.policies import Policy, env_action, policy_actions
+from gsrl.specs import EnvSpec
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # observations (N, d) -> actions (N,)
 Actor = Callable[[torch.Tensor], torch.Tensor]  # new observations o⁺ (N, d⁺) -> greedy actions (N,)

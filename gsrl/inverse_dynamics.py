@@ -24,7 +24,6 @@ from tqdm.auto import tqdm
 
 from gsrl.adaptation import AdaptationSettings, Diverged, TranslatorRun
 from gsrl.cache import cached_artifact
-from gsrl.config import ConfigError
 from gsrl.dynamics import (
     TransitionMLP,
     Transitions,
@@ -33,6 +32,7 @@ from gsrl.dynamics import (
     split_by_episode,
 )
 from gsrl.envs import make_env
+from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, epsilon_greedy
 from gsrl.translator import Translator, translator_for

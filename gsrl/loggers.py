@@ -6,29 +6,15 @@ wandb trouble never changes a run's result: every wandb call is guarded and degr
 from __future__ import annotations
 
 import csv
-import json
 import math
-import os
 import warnings
 from pathlib import Path
 from typing import Any
 
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
+from gsrl.files import atomic_write
 
 WANDB_MODES = ("offline", "online", "disabled")
-
-
-def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    """Write JSON so that readers see the old file or the new one, never half of one."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_jsonable) + "\n")
-    os.replace(tmp, path)
-
-
-def _jsonable(value: Any) -> Any:
-    if hasattr(value, "item"):
-        return value.item()
-    return str(value)
 
 
 class MetricsCSV:
@@ -49,12 +35,10 @@ class MetricsCSV:
 
     def _write(self) -> None:
         keys = list(dict.fromkeys(k for r in self.rows for k in r))
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        with tmp.open("w", newline="") as fh:
+        with atomic_write(self.path) as fh:
             writer = csv.DictWriter(fh, fieldnames=keys)
             writer.writeheader()
             writer.writerows(self.rows)
-        os.replace(tmp, self.path)
 
 
 class NullLogger:

@@ -19,15 +19,14 @@ from collections.abc import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
+from gsrl.specs import env_spec
 
 ObsFn = Callable[[np.ndarray], np.ndarray]
 
 
 def old_box(env_id: str) -> tuple[np.ndarray, np.ndarray]:
     """Centre and half-range of env_id's old observations (the scale drawn perturbations live in)."""
-    from gsrl.envs import env_spec  # envs imports this module for the wrapper
-
     spec = env_spec(env_id)
     return (spec.obs_high + spec.obs_low) / 2, (spec.obs_high - spec.obs_low) / 2
 

@@ -26,7 +26,6 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from gsrl.adaptation import GSRL, AdaptationSettings, Diverged, TranslatorRun
-from gsrl.cache import writable_dir
 from gsrl.checkpoint import (
     CHECKPOINT,
     env_state,
@@ -36,14 +35,17 @@ from gsrl.checkpoint import (
     save_atomic,
     set_global_rng_state,
 )
-from gsrl.config import ConfigError, validate
+from gsrl.config import validate
 from gsrl.dynamics import collect_transitions, forward_model_errors
-from gsrl.envs import env_spec, make_env
+from gsrl.envs import make_env
+from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
+from gsrl.files import writable_dir, write_json_atomic
 from gsrl.inverse_dynamics import InverseDynamicsRun
-from gsrl.loggers import MetricsCSV, NullLogger, write_json_atomic
+from gsrl.loggers import MetricsCSV, NullLogger
 from gsrl.plots import save_policy_maps
 from gsrl.retrain import Retrain
+from gsrl.specs import env_spec
 from gsrl.translator import translator_for
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import PathCollection  # noqa: E402
 
-from gsrl.envs import EnvSpec  # noqa: E402
+from gsrl.specs import EnvSpec  # noqa: E402
 
 MARKERS = (("o", "tab:blue"), ("s", "tab:green"), ("x", "tab:orange"), ("^", "tab:purple"))
 

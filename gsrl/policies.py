@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from gsrl.cache import cached_artifact, preserved_rngs
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
 
 
 class Policy(Protocol):

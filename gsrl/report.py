@@ -140,8 +140,8 @@ def plot_returns(groups: dict[str, list[Job]], x_key: str, x_label: str, path: P
 
 def plot_policy_maps(label: str, jobs: list[Job], path: Path) -> Path | None:
     """The first seed's source-policy map next to its maps at every logged checkpoint (figure 7)."""
-    from gsrl.envs import env_spec
     from gsrl.plots import save_policy_maps
+    from gsrl.specs import env_spec
 
     job = next((j for j in jobs if (j.dir / "policy_maps.npz").is_file()), None)
     if job is None:

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import quiet_logger
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from gsrl.specs import env_spec
+
 
 class PopulationMLP(nn.Module):
     """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out)."""
@@ -148,8 +150,6 @@ class Translator(nn.Module):
 def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool) -> Translator:
     """μ and μ⁻¹ for env_id's old observations, in the normalised units of its spec's old box
     (finite even where gymnasium's own Box is not)."""
-    from gsrl.envs import env_spec
-
     spec = env_spec(env_id)
     return Translator(
         new_dim=new_dim,

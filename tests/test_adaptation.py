@@ -18,9 +18,10 @@ from gsrl.adaptation import (
     scale_free_score,
 )
 from gsrl.dynamics import MountainCarOracle, rollout, rollout_prefix
-from gsrl.envs import env_spec, make_env
+from gsrl.envs import make_env
 from gsrl.perturbations import Identity, Linear
 from gsrl.policies import MountainCarHeuristic
+from gsrl.specs import env_spec
 from gsrl.translator import Translator
 
 ENV = "MountainCar-v0"

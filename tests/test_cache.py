@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from gsrl.cache import cached_artifact, config_hash, writable_dir
-from gsrl.config import ConfigError
+from gsrl.cache import cached_artifact, config_hash
+from gsrl.errors import ConfigError
+from gsrl.files import writable_dir
 
 
 class CountingBuild:

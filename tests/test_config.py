@@ -14,9 +14,10 @@ from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
 from gsrl.adaptation import AdaptationSettings
-from gsrl.config import ConfigError, validate
+from gsrl.config import validate
 from gsrl.dynamics import LearnedForwardModel, MountainCarOracle
 from gsrl.envs import make_env
+from gsrl.errors import ConfigError
 from gsrl.loggers import NullLogger, WandbLogger
 from gsrl.perturbations import Custom, Identity, Linear
 from gsrl.policies import MountainCarHeuristic, SB3Policy

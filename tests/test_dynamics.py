@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.config import ConfigError
 from gsrl.dynamics import (
     LearnedForwardModel,
     MountainCarOracle,
@@ -26,6 +25,7 @@ from gsrl.dynamics import (
     stepwise_rollout,
     train_forward_model,
 )
+from gsrl.errors import ConfigError
 from gsrl.policies import MountainCarHeuristic
 
 ENV = "MountainCar-v0"

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsrl.config import ConfigError
-from gsrl.envs import env_spec, make_env, old_observation
+from gsrl.envs import make_env, old_observation
+from gsrl.errors import ConfigError
 from gsrl.perturbations import Linear
+from gsrl.specs import env_spec
 
 ENV = "MountainCar-v0"
 

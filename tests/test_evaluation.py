@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.envs import env_spec, make_env
+from gsrl.envs import make_env
 from gsrl.evaluation import Evaluator, run_episodes
 from gsrl.perturbations import Linear
 from gsrl.policies import MountainCarHeuristic, policy_actions
+from gsrl.specs import env_spec
 
 ENV = "MountainCar-v0"
 SPEC = env_spec(ENV)

@@ -32,8 +32,8 @@ from gsrl.checkpoint import (
     load_env_state,
     set_global_rng_state,
 )
-from gsrl.config import ConfigError
 from gsrl.dynamics import inference_dtype
+from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 
 pytestmark = pytest.mark.slow

@@ -38,7 +38,7 @@ def test_inverse_model_is_cached_per_configuration(tmp_path):
 
 def test_a_cached_inverse_model_of_another_env_is_a_one_line_error(tmp_path):
     """A cache entry whose observation dim does not fit the env is rejected, naming cache_dir."""
-    from gsrl.config import ConfigError
+    from gsrl.errors import ConfigError
 
     kwargs = dict(transitions=1500, epochs=1, hidden=16, layers=1, cache_dir=str(tmp_path))
     learned_inverse_model("MountainCar-v0", MountainCarHeuristic(), {"h": 1}, **kwargs)
@@ -76,7 +76,7 @@ def test_inverse_dynamics_run_learns_and_logs_like_gsrl(compose_cfg, tmp_path):
 
 def test_inverse_dynamics_rejects_continuous_actions(compose_cfg, tmp_path):
     """Its inverse model classifies actions: Pendulum's torques are a one-line error naming the method."""
-    from gsrl.config import ConfigError
+    from gsrl.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"method=inverse_dynamics is invalid for env.id='Pendulum-v1'"):
         run(

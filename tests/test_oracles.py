@@ -8,9 +8,10 @@ import pytest
 import torch
 
 from gsrl.dynamics import oracle, rollout
-from gsrl.envs import env_spec, make_env, old_observation
+from gsrl.envs import make_env, old_observation
 from gsrl.oracles import AcrobotOracle, CartPoleOracle
 from gsrl.policies import heuristic, policy_actions
+from gsrl.specs import env_spec
 
 ORACLE_ENVS = ["CartPole-v1", "Acrobot-v1"]
 

@@ -13,9 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from gsrl.config import ConfigError
-from gsrl.envs import env_spec, make_env
+from gsrl.envs import make_env
+from gsrl.errors import ConfigError
 from gsrl.perturbations import Compose, Linear, Monotone, Noise, affine, permute, redundant
+from gsrl.specs import env_spec
 
 ENVS = {"mountain_car": "MountainCar-v0", "cartpole": "CartPole-v1", "acrobot": "Acrobot-v1"}
 FAMILIES = ["permute", "affine", "monotone", "noise", "redundant", "chain"]

@@ -10,8 +10,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from gsrl.config import ConfigError
 from gsrl.envs import make_env
+from gsrl.errors import ConfigError
 from gsrl.perturbations import Custom, Identity, Linear, PerturbationWrapper
 
 SWAP = [[0.0, 2.0], [0.5, 0.0]]

@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
 from gsrl.pipeline import checkpoint_steps, run
 
 UNSHARED = ("wall_s", "env_steps_per_s", "output_dir")  # differ between any two jobs

@@ -6,8 +6,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from gsrl.envs import env_spec
 from gsrl.plots import policy_map, save_policy_maps
+from gsrl.specs import env_spec
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
 from gsrl.policies import MountainCarHeuristic, SB3Policy, policy_actions, sb3_algorithm
 
 ENV = "MountainCar-v0"

@@ -9,7 +9,7 @@ from test_launch import FAST as LAUNCH_FAST
 from test_launch import SUMMARY_KEYS
 from test_pipeline import FAST, read_metrics, run_numbers
 
-from gsrl.config import ConfigError
+from gsrl.errors import ConfigError
 from gsrl.pipeline import build_logger, run
 
 RETRAIN = [*FAST, "method=retrain", "method.hyperparams.learning_starts=100"]

@@ -13,7 +13,8 @@ from conftest import CONF
 from hydra import compose, initialize_config_dir
 from wandb.proto import wandb_internal_pb2
 
-from gsrl.config import ConfigError, register_configs
+from gsrl.config import register_configs
+from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 from gsrl.report import write_report
 
