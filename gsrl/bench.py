@@ -10,7 +10,6 @@ Prints a markdown table and writes ``bench.json`` (and every job's outputs) unde
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -19,7 +18,17 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from gsrl.aggregate import (
+    COLUMNS,
+    THROUGHPUT,
+    aggregate,
+    count,
+    markdown_table,
+    ratio_lines,
+    retrain_ratios,
+    twins,
+)
+from gsrl.files import write_json_atomic
 
 PER_SEED_KEYS = (
     "status",
@@ -59,103 +68,6 @@ def run_job(overrides: list[str], output_dir: str) -> dict[str, Any]:
     return summary
 
 
-def median_or_none(values: list[Any]) -> float | None:
-    """Median over the seeds that reached it (None when none did)."""
-    reached = [v for v in values if v is not None]
-    return float(np.median(reached)) if reached else None
-
-
-def aggregate(all_summaries: list[dict[str, Any]]) -> dict[str, Any]:
-    """Success rate, median/IQR steps to recovery, throughput over a configuration's seeds."""
-    summaries = [s for s in all_summaries if s["status"] != "failed"] or [
-        {
-            "steps_to_recovery": None,
-            "recovered_at_end": False,
-            "env_steps_per_s": float("nan"),
-            "wall_s": float("nan"),
-            "final_return": float("nan"),
-            "source_return": float("nan"),
-        }
-    ]
-    steps = np.array(
-        [s["steps_to_recovery"] for s in summaries if s["steps_to_recovery"] is not None],
-        dtype=float,
-    )
-    q = np.percentile(steps, [25, 50, 75]) if len(steps) else [None] * 3
-    return {
-        "seeds": len(all_summaries),
-        "failed_jobs": len(all_summaries) - len([s for s in all_summaries if s["status"] != "failed"]),
-        "recovered_at_end": int(sum(bool(s["recovered_at_end"]) for s in summaries)),
-        "ever_recovered": len(steps),
-        "median_steps_to_recovery": None if q[1] is None else float(q[1]),
-        "median_steps_to_return": median_or_none([s.get("steps_to_return") for s in summaries]),
-        "reached_return": sum(s.get("steps_to_return") is not None for s in summaries),
-        "iqr_steps_to_recovery": None if q[0] is None else [float(q[0]), float(q[2])],
-        "median_env_steps_per_s": float(np.median([s["env_steps_per_s"] for s in summaries])),
-        "median_wall_s": float(np.median([s["wall_s"] for s in summaries])),
-        "final_return_mean": float(np.mean([s["final_return"] for s in summaries])),
-        "source_return": float(np.mean([s["source_return"] for s in summaries])),
-    }
-
-
-def table(results: dict[str, dict[str, Any]]) -> str:
-    """Markdown table of the aggregated figures, one row per configuration."""
-    lines = [
-        "| configuration | recovered at end | median steps to recovery (IQR) | median steps to return "
-        "| env steps/s | final return (source) | wall s/job |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, r in results.items():
-        iqr = r["iqr_steps_to_recovery"]
-        failed = f" ({r['failed_jobs']} failed)" if r["failed_jobs"] else ""
-        med = (
-            "never"
-            if r["median_steps_to_recovery"] is None
-            else (f"{r['median_steps_to_recovery']:.0f} ({iqr[0]:.0f}–{iqr[1]:.0f})")
-        )
-        lines.append(
-            f"| {name} | {r['recovered_at_end']}/{r['seeds']}{failed} | {med} | "
-            f"{'never' if r['median_steps_to_return'] is None else round(r['median_steps_to_return'])} | "
-            f"{r['median_env_steps_per_s']:.0f} | {r['final_return_mean']:.1f} "
-            f"({r['source_return']:.1f}) | {r['median_wall_s']:.0f} |"
-        )
-    return "\n".join(lines)
-
-
-def retrain_twin(name: str) -> str:
-    """The retraining configuration of a GSRL configuration's policy: ``dqn+learned`` -> ``dqn+retrain``."""
-    return name.rsplit("+", 1)[0] + "+retrain"
-
-
-def retrain_ratios(results: dict[str, dict[str, Any]]) -> dict[str, float | None]:
-    """Per GSRL configuration with a retraining twin (same policy): how many times more env steps
-    retraining needed to reach the source return (medians over the seeds that did; None: one never did)."""
-    ratios = {}
-    for name, r in results.items():
-        twin = results.get(retrain_twin(name))
-        if twin is None or name.endswith("+retrain"):
-            continue
-        gsrl_steps, retrain_steps = r["median_steps_to_return"], twin["median_steps_to_return"]
-        ratios[name] = None if gsrl_steps is None or retrain_steps is None else retrain_steps / gsrl_steps
-    return ratios
-
-
-def ratio_lines(results: dict[str, dict[str, Any]], ratios: dict[str, float | None]) -> list[str]:
-    """One printed line per ratio, with how many seeds of each method reached the source return."""
-    lines = []
-    for name, ratio in ratios.items():
-        twin = results[retrain_twin(name)]
-        reached = f"{results[name]['reached_return']} vs {twin['reached_return']} seeds reached it"
-        lines.append(
-            f"{name}: no ratio, a method never reached the source return ({reached})"
-            if ratio is None
-            else f"{name}: retraining needed {ratio:.1f}× the env steps to reach the source return "
-            f"(median {twin['median_steps_to_return']:.0f} vs {results[name]['median_steps_to_return']:.0f}; "
-            f"{reached})"
-        )
-    return lines
-
-
 def machine() -> str:
     """Where the figures were measured: the loop's speed depends on the CPU, on its bfloat16
     instructions above all (README, Throughput)."""
@@ -166,7 +78,8 @@ def machine() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, {name}, bfloat16 units: {units}"
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The grid, the budgets and the pool, from the command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--policies", nargs="+", default=["heuristic", "dqn"], help="source: each env's own (SAC on Pendulum)"
@@ -193,13 +106,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--envs", nargs="+", default=["mountain_car", "cartpole", "acrobot"])
     parser.add_argument("--families", nargs="+", default=["affine", "monotone", "redundant"])
     parser.add_argument("--out", default="bench_results")
-    args = parser.parse_args(argv)
-    # Per-job progress bars would interleave in one terminal; tqdm reads this when it is imported.
-    os.environ["TQDM_DISABLE"] = "1"
+    return parser.parse_args(argv)
 
-    out = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-    out.mkdir(parents=True, exist_ok=True)
-    base = [
+
+def base_overrides(args: argparse.Namespace) -> list[str]:
+    """The overrides every job shares: the budget, no logger, one thread, then the user's ``-o``."""
+    return [
         f"steps={args.steps}",
         f"eval_every={args.eval_every}",
         "logger=none",
@@ -208,6 +120,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "beta=1",
         *args.override,
     ]
+
+
+def configuration_grid(args: argparse.Namespace) -> dict[str, list[str]]:
+    """Configuration name -> its overrides: problems × policies × (forward models, or retraining)."""
     problems = (
         {f"{e} {fam} ": [f"env={e}", f"perturbation={fam}"] for e in args.envs for fam in args.families}
         if args.suite
@@ -231,11 +147,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for name, problem in problems.items()
             for p in args.policies
         }
-    # Build each configuration's cached policy and forward model once, before the parallel jobs.
-    for overrides in configs.values():
-        compose_and_warm(base + overrides)
-    started = time.perf_counter()
-    with ProcessPoolExecutor(args.workers) as pool:
+    return configs
+
+
+def run_pool(
+    configs: dict[str, list[str]], base: list[str], seeds: int, workers: int, out: Path
+) -> dict[str, list[dict[str, Any]]]:
+    """Every configuration × seed as a job of one process pool; per configuration, its summaries by seed."""
+    with ProcessPoolExecutor(workers) as pool:
         futures = {
             (name, seed): pool.submit(
                 run_job,
@@ -243,25 +162,53 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 str(out / name.replace(" ", "_") / f"seed{seed}"),
             )
             for name, overrides in configs.items()
-            for seed in range(args.seeds)
+            for seed in range(seeds)
         }
-        summaries = {name: [futures[(name, s)].result() for s in range(args.seeds)] for name in configs}
+        return {name: [futures[(name, s)].result() for s in range(seeds)] for name in configs}
+
+
+def retrain_twin(name: str) -> str | None:
+    """The retraining configuration of a GSRL configuration's policy: ``dqn+learned`` -> ``dqn+retrain``."""
+    return None if name.endswith("+retrain") else name.rsplit("+", 1)[0] + "+retrain"
+
+
+def bench_report(
+    args: argparse.Namespace, base: list[str], summaries: dict[str, list[dict[str, Any]]], wall_s: float
+) -> dict[str, Any]:
+    """bench.json: where and how it ran, the aggregated figures and every seed's own."""
     results = {name: aggregate(s) for name, s in summaries.items()}
-    report = {
+    return {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": machine(),
         "workers": args.workers,
         "base_overrides": base,
-        "total_wall_s": time.perf_counter() - started,
+        "total_wall_s": wall_s,
         "results": results,
-        "retrain_ratios": retrain_ratios(results),
+        "retrain_ratios": retrain_ratios(results, twins(results, retrain_twin)),
         "per_seed": {n: [{k: s.get(k) for k in PER_SEED_KEYS} for s in v] for n, v in summaries.items()},
     }
-    (out / "bench.json").write_text(json.dumps(report, indent=2))
-    print(table(results))
-    print("\n".join(ratio_lines(results, report["retrain_ratios"])))
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Warm the caches, run the grid over seeds in parallel, write bench.json and print its table."""
+    args = parse_args(argv)
+    # Per-job progress bars would interleave in one terminal; tqdm reads this when it is imported.
+    os.environ["TQDM_DISABLE"] = "1"
+    out = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    out.mkdir(parents=True, exist_ok=True)
+    base, configs = base_overrides(args), configuration_grid(args)
+    # Build each configuration's cached policy and forward model once, before the parallel jobs.
+    for overrides in configs.values():
+        compose_and_warm(base + overrides)
+    started = time.perf_counter()
+    summaries = run_pool(configs, base, args.seeds, args.workers, out)
+    report = bench_report(args, base, summaries, time.perf_counter() - started)
+    write_json_atomic(out / "bench.json", report)
+    results = report["results"]
+    print(markdown_table(results, COLUMNS + THROUGHPUT))
+    print("\n".join(ratio_lines(results, twins(results, retrain_twin))))
     print(
-        f"\n{args.seeds} seeds × {len(configs)} configurations in "
+        f"\n{count(args.seeds, 'seed')} × {count(len(configs), 'configuration')} in "
         f"{report['total_wall_s']:.0f} s with {args.workers} workers; details: {out / 'bench.json'}"
     )
     return report

@@ -1,4 +1,4 @@
-"""Figures a reader understands without the code (figure 7's policy maps)."""
+"""Figures a reader understands without the code: figure 7's policy maps, curves over seeds."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import PathCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from gsrl.specs import EnvSpec  # noqa: E402
 
@@ -45,21 +46,18 @@ def policy_map(
     return drawn
 
 
-def save_policy_maps(
-    path: Path,
-    spec: EnvSpec,
-    states: np.ndarray,
-    maps: list[tuple[str, np.ndarray]],
-    title: str | None = None,
-) -> Path:
-    """One row of policy maps (e.g. the source policy, then checkpoints) saved as a PNG.
+def policy_maps_figure(
+    spec: EnvSpec, states: np.ndarray, maps: list[tuple[str, np.ndarray]], title: str | None = None
+) -> Figure:
+    """One row of policy maps (e.g. the source policy, then checkpoints), one legend for the row.
 
     The maps span the spec's two ``map_dims``; in more than two state dims they show the grid's
     slice with the other dims at the centre of the state box.
     """
     on_slice = spec.map_slice(states)
     xy = states[on_slice][:, list(spec.map_dims)]
-    fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4 + 0.3 * bool(title)), squeeze=False)
+    title_lines = title.count("\n") + 1 if title else 0
+    fig, axes = plt.subplots(1, len(maps), figsize=(3.6 * len(maps), 3.4 + 0.3 * title_lines), squeeze=False)
     for ax, (map_title, actions) in zip(axes[0], maps):
         drawn = policy_map(ax, xy, actions[on_slice], spec, map_title)
     if title:
@@ -74,6 +72,44 @@ def save_policy_maps(
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     if drawn is not None:  # one colour scale (the action bounds) for every map of the row
         fig.colorbar(drawn, ax=axes[0].tolist(), label="action (first entry)", shrink=0.8)
+    return fig
+
+
+def save_policy_maps(
+    path: Path,
+    spec: EnvSpec,
+    states: np.ndarray,
+    maps: list[tuple[str, np.ndarray]],
+    title: str | None = None,
+) -> Path:
+    """:func:`policy_maps_figure` saved as a PNG."""
+    return save_figure(policy_maps_figure(spec, states, maps, title), path)
+
+
+Curve = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def curves_figure(
+    curves: dict[str, Curve], references: list[tuple[float, str]], x_label: str, y_label: str, title: str
+) -> Figure:
+    """Mean ± std bands (x, mean, std), one per label, and dashed reference levels (a source
+    return, a threshold), so that every line can be read against what it is meant to reach."""
+    fig, ax = plt.subplots(figsize=(7, 4.6))
+    for label, (x, mean, std) in curves.items():
+        (line,) = ax.plot(x, mean, label=label)
+        ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    for level, label in references:
+        ax.axhline(level, color="black", ls="--", lw=1, label=label)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig: Figure, path: Path) -> Path:
+    """Save and close: a report draws many figures, and pyplot keeps every open one alive."""
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

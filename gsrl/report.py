@@ -4,9 +4,10 @@
 
 reads every job's ``.hydra/overrides.yaml``, ``summary.json``, ``metrics.csv`` and
 ``policy_maps.npz`` and writes beside them: ``report.md`` (one table row per configuration, the same
-figures in ``report.json``), ``return_vs_env_steps.png``, ``return_vs_episodes.png`` and
-``policy_maps_<configuration>.png``.
+figures in ``report.json``), ``return_vs_env_steps.png``, ``return_vs_episodes.png``,
+``agreement_vs_env_steps.png`` and ``policy_maps_<configuration>.png``.
 A configuration is a job's overrides minus ``seed``; only files are read, so it works offline.
+At the end of every multirun, :class:`FailedJobsCheck` prints one line per job and the report's command.
 """
 
 from __future__ import annotations
@@ -17,27 +18,40 @@ import json
 import math
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from gsrl.aggregate import aggregate, count, markdown_table, ratio_lines, twins
+from gsrl.files import atomic_write, write_json_atomic
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from gsrl.plots import Curve
+
+
+def number(value: float | None, spec: str) -> str:
+    """A summary's figure as printed: ``n/a`` when the run never got to it."""
+    return "n/a" if value is None else format(value, spec)
+
 
 def print_summary(summary: dict[str, Any]) -> None:
     """The few numbers a user wants after a run, and where the rest is."""
-    fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
     steps = summary.get("steps_to_recovery")
     print(
-        f"[gsrl] {summary['status']}: source return {fmt(summary['source_return'], '.1f')}, "
-        f"final return {fmt(summary['final_return'], '.1f')}, "
-        f"agreement {fmt(summary['final_agreement'], '.3f')}, "
+        f"[gsrl] {summary['status']}: source return {number(summary['source_return'], '.1f')}, "
+        f"final return {number(summary['final_return'], '.1f')}, "
+        f"agreement {number(summary['final_agreement'], '.3f')}, "
         f"steps to recovery {'never' if steps is None else steps}, "
         f"recovered at end {summary['recovered_at_end']}, "
-        f"{fmt(summary['env_steps_per_s'], '.0f')} env steps/s\n"
+        f"{number(summary['env_steps_per_s'], '.0f')} env steps/s\n"
         f"[gsrl] outputs: {summary['output_dir']}"
     )
 
@@ -88,146 +102,176 @@ def read_job(path: Path, rows: bool = True) -> Job:
     return job
 
 
+def override_key(override: str) -> str:
+    """``seed`` of ``seed=3``, ``eval`` of ``+eval.grid=5``."""
+    return override.split("=")[0].lstrip("+~").split(".")[0]
+
+
+def changes_numbers(override: str) -> bool:
+    """False for the keys a resumed job may change (threads, logger, cache_dir, …): no number moves."""
+    from gsrl.checkpoint import RESUMABLE_CHANGES
+
+    return override_key(override) not in RESUMABLE_CHANGES
+
+
+def distinct(keys: list[list[str]]) -> tuple[list[str], list[list[str]]]:
+    """The overrides every job shares (in the first job's order), and each job's others."""
+    if not keys:
+        return [], []
+    common = set.intersection(*(set(k) for k in keys))
+    return [o for o in keys[0] if o in common], [[o for o in k if o not in common] for k in keys]
+
+
 def configurations(jobs: list[Job]) -> dict[str, list[Job]]:
     """Jobs grouped by their overrides minus ``seed`` and the keys that change no number (those a
     resumed job may change), labelled by the overrides that differ."""
-    from gsrl.checkpoint import RESUMABLE_CHANGES
-
-    ignored = lambda o: o.split("=")[0].lstrip("+~").split(".")[0] in ("seed", *RESUMABLE_CHANGES)  # noqa: E731
-    keys = [[o for o in j.overrides if not ignored(o)] for j in jobs]
-    common = set.intersection(*(set(k) for k in keys)) if keys else set()
+    keys = [[o for o in j.overrides if changes_numbers(o) and override_key(o) != "seed"] for j in jobs]
+    _, own = distinct(keys)
     groups: dict[str, list[Job]] = {}
-    for job, key in zip(jobs, keys):
-        label = ",".join(o for o in key if o not in common) or ",".join(key) or "defaults"
+    for job, key, differing in zip(jobs, keys, own):
+        label = ",".join(differing) or ",".join(key) or "defaults"
         groups.setdefault(label, []).append(job)
     return {label: sorted(group, key=lambda j: j.seed) for label, group in groups.items()}
 
 
-def curve(jobs: list[Job], x_key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and std of ``eval/return`` over seeds on the union of their x values (each within its range)."""
-    runs = [j.rows for j in jobs if j.rows]
+def curve(jobs: list[Job], x_key: str, metric: str) -> Curve:
+    """Mean and std of ``metric`` over seeds on the union of their x values (each within its range)."""
+    runs = [[r for r in j.rows if math.isfinite(r.get(metric, math.nan))] for j in jobs]
+    runs = [rows for rows in runs if rows]
     if not runs:
         return np.array([]), np.array([]), np.array([])
     xs = np.unique(np.concatenate([[r[x_key] for r in rows] for rows in runs]))
     ys = np.full((len(runs), len(xs)), np.nan)
     for i, rows in enumerate(runs):
-        x, y = np.array([r[x_key] for r in rows]), np.array([r["eval/return"] for r in rows])
+        x, y = np.array([r[x_key] for r in rows]), np.array([r[metric] for r in rows])
         inside = (xs >= x.min()) & (xs <= x.max())
         ys[i, inside] = np.interp(xs[inside], x, y)
     return xs, np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
 
 
-def plot_returns(groups: dict[str, list[Job]], x_key: str, x_label: str, path: Path) -> Path:
-    """Evaluation return against ``x_key``, mean ± std over seeds, one line per configuration."""
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for label, jobs in groups.items():
-        x, mean, std = curve(jobs, x_key)
-        (line,) = ax.plot(x, mean, label=f"{label} ({len(jobs)} seeds)")
-        ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-    sources = [j.summary["source_return"] for js in groups.values() for j in js if j.summary]
-    if sources:
-        ax.axhline(float(np.mean(sources)), color="black", ls="--", lw=1, label="source policy π")
-    ax.set_xlabel(x_label)
-    ax.set_ylabel("evaluation return (mean ± std over seeds)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+def job_configs(jobs: list[Job]) -> list[dict[str, Any]]:
+    """The resolved configs of the jobs that wrote a summary."""
+    return [j.summary["config"] for j in jobs if j.summary and "config" in j.summary]
 
 
-def plot_policy_maps(label: str, jobs: list[Job], path: Path) -> Path | None:
+def short_name(target: str) -> str:
+    """``learned`` of ``gsrl.dynamics.learned``: a ``_target_`` as a reader names it."""
+    return target.rsplit(".", 1)[-1]
+
+
+TITLE_PARTS: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
+    ("env", lambda c: c["env"]["id"]),
+    ("policy", lambda c: c["policy"].get("algo") or short_name(c["policy"]["_target_"])),
+    ("forward model", lambda c: short_name(c["forward_model"]["_target_"])),
+    ("perturbation", lambda c: short_name(c["perturbation"]["_target_"])),
+)
+
+
+def figure_title(jobs: list[Job]) -> str:
+    """What every line of a figure shares: env, policy, forward model and perturbation, from the
+    jobs' configs; ``mixed`` for a part the configurations differ in (their labels tell them apart)."""
+    configs, parts = job_configs(jobs), []
+    for name, read in TITLE_PARTS:
+        values = {read(c) for c in configs}
+        parts.append(f"{name} {values.pop() if len(values) == 1 else 'mixed' if values else 'n/a'}")
+    return " · ".join(parts)
+
+
+def source_levels(jobs: list[Job]) -> list[tuple[float, str]]:
+    """The source policy's return (mean over the jobs) for the return figures."""
+    sources = [j.summary.get("source_return") for j in jobs if j.summary]
+    sources = [s for s in sources if s is not None]
+    return [(float(np.mean(sources)), "source policy π")] if sources else []
+
+
+def threshold_levels(jobs: list[Job]) -> list[tuple[float, str]]:
+    """Each ``eval.agreement_threshold`` the jobs were judged by, for the agreement figure."""
+    thresholds = {c["eval"]["agreement_threshold"] for c in job_configs(jobs)}
+    return [(float(t), f"eval.agreement_threshold = {t:g}") for t in sorted(thresholds)]
+
+
+@dataclass(frozen=True)
+class CurveFigure:
+    """One figure of a metric over seeds against a training axis, and its reference levels."""
+
+    name: str
+    metric: str
+    x_key: str
+    x_label: str
+    y_label: str
+    levels: Callable[[list[Job]], list[tuple[float, str]]]
+
+
+CURVE_FIGURES = (
+    CurveFigure(
+        "return_vs_env_steps",
+        "eval/return",
+        "env_steps",
+        "environment steps",
+        "evaluation return (mean ± std over seeds)",
+        source_levels,
+    ),
+    CurveFigure(
+        "return_vs_episodes",
+        "eval/return",
+        "episodes",
+        "episodes (training env: adaptation or retraining)",
+        "evaluation return (mean ± std over seeds)",
+        source_levels,
+    ),
+    CurveFigure(
+        "agreement_vs_env_steps",
+        "eval/agreement",
+        "env_steps",
+        "environment steps",
+        "agreement with the source policy (mean ± std over seeds)",
+        threshold_levels,
+    ),
+)
+
+
+def draw_curves(groups: dict[str, list[Job]], spec: CurveFigure) -> Figure:
+    """``spec.metric`` against ``spec.x_key``, mean ± std over seeds, one line per configuration."""
+    from gsrl.plots import curves_figure
+
+    jobs = [j for group in groups.values() for j in group]
+    curves = {
+        f"{label} ({count(len(js), 'seed')})": curve(js, spec.x_key, spec.metric)
+        for label, js in groups.items()
+    }
+    return curves_figure(curves, spec.levels(jobs), spec.x_label, spec.y_label, figure_title(jobs))
+
+
+def draw_policy_maps(label: str, jobs: list[Job]) -> Figure | None:
     """The first seed's source-policy map next to its maps at every logged checkpoint (figure 7)."""
-    from gsrl.plots import save_policy_maps
+    from gsrl.plots import policy_maps_figure
     from gsrl.specs import env_spec
 
-    job = next((j for j in jobs if (j.dir / "policy_maps.npz").is_file()), None)
+    job = next((j for j in jobs if j.summary and (j.dir / "policy_maps.npz").is_file()), None)
     if job is None:
         return None
     with np.load(job.dir / "policy_maps.npz") as data:
         maps = [(title, data[title]) for title in data.files if title != "states"]
         states = data["states"]
     spec = env_spec(job.summary["config"]["env"]["id"])
-    return save_policy_maps(path, spec, states, maps, title=f"{label}, seed {job.seed}")
-
-
-def quartiles(values: list[float]) -> list[float] | None:
-    """25th, 50th and 75th percentiles, or None when no seed got there."""
-    return [float(q) for q in np.percentile(values, [25, 50, 75])] if values else None
+    title = f"{figure_title([job])}\n{label}, seed {job.seed}"
+    return policy_maps_figure(spec, states, maps, title)
 
 
 def statistics(jobs: list[Job]) -> dict[str, Any]:
-    """Per configuration: success rate, steps to recovery (median, IQR), final return/agreement, wall time."""
-    done = [j.summary for j in jobs if not j.failed]
-    reached = [s["steps_to_recovery"] for s in done if s["steps_to_recovery"] is not None]
-    returned = [s["steps_to_return"] for s in done if s.get("steps_to_return") is not None]
-
-    def mean_std(key: str) -> tuple[float, float] | None:
-        values = [s[key] for s in done if s.get(key) is not None]
-        return (float(np.mean(values)), float(np.std(values))) if values else None
-
-    return {
-        "seeds": len(jobs),
-        "failed": len(jobs) - len(done),
-        "recovered_at_end": sum(bool(s["recovered_at_end"]) for s in done),
-        "ever_recovered": len(reached),
-        "steps_to_recovery_quartiles": quartiles(reached),
-        "ever_returned": len(returned),
-        "steps_to_return_quartiles": quartiles(returned),
-        "final_return": mean_std("final_return"),
-        "final_agreement": mean_std("final_agreement"),
-        "source_return": mean_std("source_return"),
-        "wall_s": mean_std("wall_s"),
-    }
+    """A configuration's figures over its seeds (:func:`gsrl.aggregate.aggregate` of their summaries)."""
+    return aggregate([j.summary for j in jobs])
 
 
-TABLE_HEADER = (
-    "| configuration | seeds | recovered at end | median steps to recovery (IQR) "
-    "| median steps to return (IQR) | final return | final agreement | wall time per job (s) |"
-)
-
-
-def markdown_table(stats: dict[str, dict[str, Any]]) -> str:
-    """One row per configuration; means ± std over the seeds that did not fail."""
-
-    def pm(value: tuple[float, float] | None, spec: str) -> str:
-        return "n/a" if value is None else f"{value[0]:{spec}} ± {value[1]:{spec}}"
-
-    def median_iqr(q: list[float] | None, seeds: int) -> str:
-        return "never" if q is None else f"{q[1]:.0f} ({q[0]:.0f}–{q[2]:.0f}), {seeds} seeds"
-
-    lines = [TABLE_HEADER, "|---|---|---|---|---|---|---|---|"]
-    for label, s in stats.items():
-        steps = median_iqr(s["steps_to_recovery_quartiles"], s["ever_recovered"])
-        returned = median_iqr(s["steps_to_return_quartiles"], s["ever_returned"])
-        failed = f" ({s['failed']} failed)" if s["failed"] else ""
-        lines.append(
-            f"| `{label}` | {s['seeds']}{failed} | {s['recovered_at_end']}/{s['seeds']} | {steps} "
-            f"| {returned} | {pm(s['final_return'], '.1f')} | {pm(s['final_agreement'], '.3f')} "
-            f"| {pm(s['wall_s'], '.1f')} |"
-        )
-    return "\n".join(lines)
+def method_twin(label: str) -> str | None:
+    """The retraining twin of a GSRL configuration: the same label with ``method=retrain``."""
+    return label.replace("method=gsrl", "method=retrain") if "method=gsrl" in label else None
 
 
 def retrain_ratios(stats: dict[str, dict[str, Any]]) -> list[str]:
     """For each GSRL configuration with a retraining twin (same label, method=retrain): how many times
     more env steps retraining needed to reach the source return (medians over the seeds that did)."""
-    lines = []
-    for label, s in stats.items():
-        twin = stats.get(label.replace("method=gsrl", "method=retrain"))
-        if "method=gsrl" not in label or twin is None:
-            continue
-        gsrl_q, retrain_q = s["steps_to_return_quartiles"], twin["steps_to_return_quartiles"]
-        if gsrl_q is None or retrain_q is None:
-            lines.append(f"`{label}` vs retraining: no ratio (a method never reached the source return).")
-        else:
-            lines.append(
-                f"`{label}` vs retraining: retraining needed {retrain_q[1] / gsrl_q[1]:.1f}× the env steps "
-                f"to reach the source return (median {retrain_q[1]:.0f} vs {gsrl_q[1]:.0f})."
-            )
-    return lines
+    return ratio_lines(stats, twins(stats, method_twin))
 
 
 def slug(label: str) -> str:
@@ -235,36 +279,40 @@ def slug(label: str) -> str:
     return re.sub(r"[^\w.=+-]+", "_", label).strip("_")[:120] or "defaults"
 
 
+def write_figures(sweep: Path, groups: dict[str, list[Job]]) -> list[Path]:
+    """The curve figures of the whole sweep, then each configuration's policy maps."""
+    from gsrl.plots import save_figure
+
+    figures = [save_figure(draw_curves(groups, spec), sweep / f"{spec.name}.png") for spec in CURVE_FIGURES]
+    for label, jobs in groups.items():
+        if (fig := draw_policy_maps(label, jobs)) is not None:
+            figures.append(save_figure(fig, sweep / f"policy_maps_{slug(label)}.png"))
+    return figures
+
+
+LEGEND = (
+    "*Recovered at end*: return within `eval.return_tolerance` of the source policy's and agreement ≥ "
+    "`eval.agreement_threshold` at the last evaluation; median steps to recovery over the seeds that met the "
+    "criterion at some evaluation. *Steps to return*: the first evaluation with the return criterion alone "
+    "(the paper's figure 6a compares returns; a retrained policy has no agreement to meet). Final return, "
+    "agreement and wall time: mean ± std over the seeds that did not fail (the value alone for one seed)."
+)
+
+
 def write_report(sweep: Path) -> Path:
-    """Figures and ``report.md`` for every configuration of a sweep dir, written into it."""
+    """Figures, ``report.md`` and ``report.json`` for every configuration of a sweep dir, written into it."""
     jobs = [read_job(d) for d in job_dirs(sweep)]
     if not jobs:
         raise FileNotFoundError(f"{sweep}: no Hydra job dirs (.hydra/overrides.yaml) under it")
     groups = configurations(jobs)
-    figures = [
-        plot_returns(groups, "env_steps", "environment steps", sweep / "return_vs_env_steps.png"),
-        plot_returns(
-            groups,
-            "episodes",
-            "episodes (training env: adaptation or retraining)",
-            sweep / "return_vs_episodes.png",
-        ),
-    ]
-    figures += [
-        f
-        for label, js in groups.items()
-        if (f := plot_policy_maps(label, js, sweep / f"policy_maps_{slug(label)}.png"))
-    ]
+    figures = write_figures(sweep, groups)
     stats = {label: statistics(js) for label, js in groups.items()}
     source = [s["source_return"][0] for s in stats.values() if s["source_return"]]
     lines = [
         f"# Sweep report: {sweep}",
         "",
-        f"{len(jobs)} jobs, {len(groups)} configurations (overrides minus `seed`). *Recovered at end*: "
-        "return within `eval.return_tolerance` of the source policy's and agreement ≥ "
-        "`eval.agreement_threshold` at the last evaluation; steps to recovery over the seeds that recovered. "
-        "*Steps to return*: the first evaluation with the return criterion alone (the paper's figure 6a "
-        "compares returns; a retrained policy has no agreement to meet).",
+        f"{count(len(jobs), 'job')}, {count(len(groups), 'configuration')} (overrides minus `seed`).",
+        LEGEND,
         "",
         markdown_table(stats),
         "",
@@ -275,16 +323,63 @@ def write_report(sweep: Path) -> Path:
         *[f"![{f.stem}]({f.name})" for f in figures],
     ]
     path = sweep / "report.md"
-    path.write_text("\n".join(lines) + "\n")
-    (sweep / "report.json").write_text(json.dumps(stats, indent=2) + "\n")
+    with atomic_write(path) as fh:
+        fh.write("\n".join(lines) + "\n")
+    write_json_atomic(sweep / "report.json", stats)
     return path
 
 
+def job_cells(s: dict[str, Any] | None) -> list[str]:
+    """A job's results in the closing table; a job that died before writing summary.json is failed."""
+    if s is None:
+        return ["n/a"] * 4 + ["failed (no summary.json)"]
+    steps = s.get("steps_to_recovery")
+    return [
+        str(s.get("recovered_at_end")),
+        "never" if steps is None else str(steps),
+        number(s.get("final_return"), ".1f"),
+        number(s.get("final_agreement"), ".3f"),
+        s["status"],
+    ]
+
+
+JOB_HEADER = [
+    "job",
+    "overrides",
+    "recovered at end",
+    "steps to recovery",
+    "final return",
+    "final agreement",
+    "status",
+]
+
+
+def aligned(rows: list[list[str]]) -> str:
+    """Rows as left-aligned text columns, for a terminal."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows)
+
+
+def job_table(sweep: Path, jobs: list[Job]) -> str:
+    """Every job of a sweep on one line (the overrides they share said once, above), so a multirun
+    ends with its results on screen."""
+    common, own = distinct([[o for o in j.overrides if changes_numbers(o)] for j in jobs])
+    shared = f"[gsrl] {count(len(jobs), 'job')}" + (f"; all with {' '.join(common)}" if common else "")
+    rows = [[str(j.dir.relative_to(sweep)), " ".join(o), *job_cells(j.summary)] for j, o in zip(jobs, own)]
+    return shared + "\n" + aligned([JOB_HEADER, *rows])
+
+
 class FailedJobsCheck(Callback):
-    """Hydra callback: after a sweep, name its failed jobs on stderr and exit 1 (the others ran)."""
+    """Hydra callback: after a sweep, print every job's results and the report's command; then name
+    its failed jobs on stderr and exit 1 (the others ran)."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        jobs = [read_job(d, rows=False) for d in job_dirs(Path(config.hydra.sweep.dir))]
+        """Read every job dir of the sweep: its results on stdout, its failures on stderr."""
+        sweep = Path(config.hydra.sweep.dir)
+        jobs = [read_job(d, rows=False) for d in job_dirs(sweep)]
+        if jobs:
+            print(job_table(sweep, jobs))
+        print(f"[gsrl] report: python -m gsrl.report {sweep}")
         failed = [j for j in jobs if j.failed]
         if failed:
             where = ", ".join(str(j.dir) for j in failed)
@@ -296,6 +391,7 @@ class FailedJobsCheck(Callback):
 
 
 def main(argv: list[str] | None = None) -> Path:
+    """``python -m gsrl.report SWEEP_DIR``: the report, written into the sweep dir, and where it is."""
     parser = argparse.ArgumentParser(
         description="Report on a sweep dir: figures and report.md, beside the jobs."
     )

@@ -6,7 +6,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from gsrl.plots import policy_map, save_policy_maps
+from gsrl.plots import curves_figure, policy_map, save_policy_maps
 from gsrl.specs import env_spec
 
 
@@ -59,3 +59,20 @@ def test_row_legend_names_actions_missing_from_the_first_map(tmp_path, monkeypat
     maps = [("source", np.zeros(len(states), int)), ("later", np.arange(len(states)) % 3)]
     save_policy_maps(tmp_path / "maps.png", spec, states, maps)
     assert seen["labels"] == ["push left", "no push", "push right"]
+
+
+def test_curves_figure_draws_each_mean_its_band_and_dashed_references():
+    """One line and one ±std band per label; each reference level dashed, named in the legend."""
+    x = np.array([0.0, 10.0, 20.0])
+    curves = {"a (2 seeds)": (x, np.array([0.2, 0.5, 0.9]), np.array([0.1, 0.1, 0.0]))}
+    fig = curves_figure(curves, [(0.95, "threshold")], "steps", "agreement", "env E · policy P")
+    [ax] = fig.axes
+    assert fig.get_suptitle() == "env E · policy P"
+    assert ax.get_legend_handles_labels()[1] == ["a (2 seeds)", "threshold"]
+    mean, level = ax.get_lines()
+    assert list(mean.get_ydata()) == [0.2, 0.5, 0.9] and mean.get_linestyle() == "-"
+    assert list(level.get_ydata()) == [0.95, 0.95] and level.get_linestyle() == "--"
+    [band] = ax.collections
+    lows_highs = band.get_paths()[0].vertices[:, 1]
+    assert min(lows_highs) == pytest.approx(0.1) and max(lows_highs) == pytest.approx(0.9)
+    plt.close(fig)
