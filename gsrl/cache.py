@@ -20,10 +20,22 @@ from pathlib import Path
 from typing import Any
 
 from filelock import FileLock
+from omegaconf import DictConfig, OmegaConf
 
 from gsrl.files import writable_dir
 
 log = logging.getLogger(__name__)
+
+
+def policy_key(policy: DictConfig) -> dict[str, Any]:
+    """The config that determines the source policy (plus the file's hash for ``policy=sb3``): the
+    key of every pre-change artifact trained on its transitions."""
+    key = OmegaConf.to_container(policy, resolve=True)
+    key.pop("cache_dir", None)
+    path = key.get("path")
+    if path and Path(path).expanduser().is_file():
+        key["sha256"] = hashlib.sha256(Path(path).expanduser().read_bytes()).hexdigest()
+    return key
 
 
 def config_hash(key: dict[str, Any]) -> str:

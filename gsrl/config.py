@@ -9,11 +9,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
+from hydra.errors import InstantiationException
 from hydra.experimental.callback import Callback
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
 from gsrl.errors import ConfigError
 from gsrl.files import writable_dir
+from gsrl.settings import AdaptationSettings, settings_from
 
 
 @dataclass
@@ -48,7 +51,7 @@ class GSRLConfig:
     perturbation: Any = None
     policy: Any = None
     forward_model: Any = None
-    adaptation: Any = None
+    adaptation: AdaptationSettings = field(default_factory=AdaptationSettings)
     logger: Any = None
     method: Any = None
     # Hydra creates the run/sweep dir before any job starts: check it first, in one line; after a
@@ -81,6 +84,16 @@ class OutputDirCheck(Callback):
                 raise
             print(f"gsrl: error: {exc}", file=sys.stderr)
             sys.exit(2)
+
+
+def build(node: DictConfig, **kwargs: Any) -> Any:
+    """``instantiate`` that lets a component's one-line ConfigError through unwrapped."""
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as exc:
+        if isinstance(exc.__cause__, ConfigError):
+            raise exc.__cause__ from None
+        raise
 
 
 def register_configs() -> None:
@@ -118,66 +131,38 @@ def validate(cfg: DictConfig) -> None:
     every = cfg.checkpoint_every
     _require(_is_int(every) and every >= 0, "checkpoint_every", every, "must be an integer >= 0 (0: off)")
     _require(isinstance(cfg.resume, bool), "resume", cfg.resume, "must be true or false")
-    _require(cfg.eval.episodes >= 1, "eval.episodes", cfg.eval.episodes, "must be >= 1")
-    _require(cfg.eval.grid >= 2, "eval.grid", cfg.eval.grid, "must be >= 2")
-    map_steps = cfg.eval.get("map_steps")
+    validate_eval(cfg.eval, cfg.steps)
+    settings_from(cfg.adaptation)
+    validate_method(cfg)
+
+
+def validate_eval(ev: DictConfig, steps: int) -> None:
+    """The evaluation's episodes, grid, policy-map steps and action tolerance."""
+    _require(ev.episodes >= 1, "eval.episodes", ev.episodes, "must be >= 1")
+    _require(ev.grid >= 2, "eval.grid", ev.grid, "must be >= 2")
+    map_steps = ev.get("map_steps")
     _require(
-        map_steps is None or all(_is_int(s) and 0 <= s <= cfg.steps for s in map_steps),
+        map_steps is None or all(_is_int(s) and 0 <= s <= steps for s in map_steps),
         "eval.map_steps",
         None if map_steps is None else list(map_steps),
-        f"must be null or env steps in [0, steps={cfg.steps}]",
+        f"must be null or env steps in [0, steps={steps}]",
     )
-    tolerance_ok = _is_number(cfg.eval.action_tolerance) and cfg.eval.action_tolerance > 0
-    _require(tolerance_ok, "eval.action_tolerance", cfg.eval.action_tolerance, "must be a number > 0")
-    ad = cfg.adaptation
-    _require(ad.population >= 1, "adaptation.population", ad.population, "must be >= 1")
-    _require(ad.lr > 0, "adaptation.lr", ad.lr, "must be > 0")
-    _require(ad.batch_size >= 1, "adaptation.batch_size", ad.batch_size, "must be >= 1")
-    _require(ad.buffer_size >= 1, "adaptation.buffer_size", ad.buffer_size, "must be >= 1")
-    _require(0 <= ad.epsilon <= 1, "adaptation.epsilon", ad.epsilon, "must be in [0, 1]")
-    _require(ad.horizon_power >= 0, "adaptation.horizon_power", ad.horizon_power, "must be >= 0")
-    for key in ("explore_hold", "pairs_per_window"):
-        value = ad[key]
-        _require(_is_int(value) and value >= 1, f"adaptation.{key}", value, "must be an integer >= 1")
-    scale_free = ad.scale_free_loss
-    _require(
-        isinstance(scale_free, bool) or scale_free == "auto",
-        "adaptation.scale_free_loss",
-        scale_free,
-        "allowed: true, false, auto",
-    )
-    average = ad.acting_average
-    _require(
-        average == "auto" or (_is_number(average) and 0 <= average <= 1),
-        "adaptation.acting_average",
-        average,
-        "must be auto or a number in [0, 1] (0: act through μ)",
-    )
-    targets = ("recompute", "stored")
-    _require(ad.targets in targets, "adaptation.targets", ad.targets, f"allowed: {targets}")
-    _require(
-        ad.refresh_per_update >= 0, "adaptation.refresh_per_update", ad.refresh_per_update, "must be >= 0"
-    )
-    modes = ("polyak", "hard", "off")
-    _require(
-        ad.target_network in modes,
-        "adaptation.target_network",
-        ad.target_network,
-        f"allowed: {modes}",
-    )
-    gradients = ("semi", "full")
-    _require(ad.gradient in gradients, "adaptation.gradient", ad.gradient, f"allowed: {gradients}")
-    if ad.gradient == "full":  # the rollout must start from the online μ, recomputed every update
-        _require(
-            ad.target_network == "off" and ad.targets == "recompute",
-            "adaptation.gradient",
-            ad.gradient,
-            "needs adaptation.target_network=off and adaptation.targets=recompute",
+    tolerance_ok = _is_number(ev.action_tolerance) and ev.action_tolerance > 0
+    _require(tolerance_ok, "eval.action_tolerance", ev.action_tolerance, "must be a number > 0")
+
+
+def validate_method(cfg: DictConfig) -> None:
+    """The method's runner exists, can resume if asked, and has what it reads from the env's config."""
+    target = cfg.method.get("_target_")
+    try:
+        runner = get_class(target)
+    except Exception:  # hydra wraps the import error of a wrong dotted path
+        raise ConfigError(f"method._target_={target!r} is not importable; expected a runner class") from None
+    name = cfg.method.get("name", target)
+    if cfg.resume and not runner.resumable:
+        raise ConfigError(f"resume=true is not supported with method={name} (no checkpoints); drop resume")
+    if "hyperparams" in cfg.method and cfg.env.get("dqn") is None:
+        raise ConfigError(
+            f"method={name} is invalid for env.id={cfg.env.id!r}: allowed: envs with DQN hyperparameters "
+            "(env.dqn in conf/env/*.yaml: acrobot, cartpole, mountain_car)"
         )
-    _require(0 < ad.tau <= 1, "adaptation.tau", ad.tau, "must be in (0, 1]")
-    _require(
-        ad.target_update_every >= 1,
-        "adaptation.target_update_every",
-        ad.target_update_every,
-        "must be >= 1",
-    )

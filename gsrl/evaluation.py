@@ -64,26 +64,26 @@ def run_episodes(
 class Evaluator:
     """Evaluation metrics of a translator, or of any actor on o⁺, against the source policy's reference.
 
-    ``normalise`` (old observations -> normalised old units) is needed only for a translator's
-    ground-truth errors; an actor that is no translator (``method=retrain``) can pass ``None``.
+    Ground-truth errors are in the translator's normalised old units, ``(o - centre) / half_range``
+    of the spec's old observation box.
     """
 
     def __init__(
         self,
-        env_id: str,
         spec: EnvSpec,
         perturbation: ObsFn,
         policy: Policy,
-        normalise: Callable[[torch.Tensor], torch.Tensor] | None,
         episodes: int,
         seed: int,
         grid: int,
         max_episode_steps: int | None = None,
         action_tolerance: float = 0.2,
     ):
-        self.env_id, self.spec, self.perturbation, self.policy = env_id, spec, perturbation, policy
+        self.env_id, self.spec, self.perturbation, self.policy = spec.env_id, spec, perturbation, policy
         self.action_tolerance = action_tolerance
-        self.normalise = normalise
+        low = torch.as_tensor(spec.obs_low, dtype=torch.float32)
+        high = torch.as_tensor(spec.obs_high, dtype=torch.float32)
+        self.centre, self.half_range = (high + low) / 2, (high - low) / 2
         self.seeds = [seed + i for i in range(episodes)]
         self.max_episode_steps = max_episode_steps
         self.grid_states = spec.grid(grid)
@@ -91,7 +91,7 @@ class Evaluator:
         self.grid_new = torch.as_tensor(perturbation(self.grid_old), dtype=torch.float32)
         self.grid_actions = policy_actions(policy, self.grid_old)
         source = run_episodes(
-            env_id, None, lambda o: policy_actions(policy, o), self.seeds, spec, max_episode_steps
+            self.env_id, None, lambda o: policy_actions(policy, o), self.seeds, spec, max_episode_steps
         )
         self.source_return = float(source.returns.mean())
         self.source_return_std = float(source.returns.std())
@@ -126,8 +126,6 @@ class Evaluator:
 
     def evaluate(self, translate: Callable[[torch.Tensor], torch.Tensor]) -> dict[str, float]:
         """Return, agreement and ground-truth translation error of one translator."""
-        if self.normalise is None:
-            raise ValueError("Evaluator.evaluate needs `normalise` for the ground-truth errors")
         metrics, eps = self._evaluate_actor(self.translated_actor(translate))
         with torch.no_grad():
             visited_err = self._errors(translate(torch.as_tensor(eps.observations)), eps.old_observations)
@@ -161,7 +159,11 @@ class Evaluator:
         return float((gap < self.action_tolerance).mean())
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
-        return self.normalise(translated) - self.normalise(torch.as_tensor(truth))
+        return self.normalised(translated) - self.normalised(torch.as_tensor(truth))
+
+    def normalised(self, obs: torch.Tensor) -> torch.Tensor:
+        """Old observations in the translator's normalised old units."""
+        return (obs - self.centre) / self.half_range
 
     def recovered(self, metrics: dict[str, float], tolerance: float, threshold: float) -> bool:
         """Within ``tolerance`` of the source return and agreeing on ≥ ``threshold`` of the grid."""

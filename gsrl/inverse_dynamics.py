@@ -13,28 +13,24 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
+from omegaconf import DictConfig
 from torch import nn
-from tqdm.auto import tqdm
 
-from gsrl.adaptation import AdaptationSettings, Diverged, TranslatorRun
-from gsrl.cache import cached_artifact
-from gsrl.dynamics import (
-    TransitionMLP,
-    Transitions,
-    collect_transitions,
-    load_cached_weights,
-    split_by_episode,
-)
+from gsrl.adaptation import Diverged
+from gsrl.cache import policy_key
+from gsrl.dynamics import TransitionMLP, Transitions, fit, load_cached_weights, pretrained
 from gsrl.envs import make_env
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, epsilon_greedy
+from gsrl.runner import TranslatorRun
+from gsrl.settings import AdaptationSettings, settings_from
+from gsrl.specs import EnvSpec
 from gsrl.translator import Translator, translator_for
 
 
@@ -61,21 +57,21 @@ def train_inverse_model(
     seed: int,
 ) -> InverseDynamicsModel:
     """Fit the taken actions with cross-entropy and Adam."""
-    torch.manual_seed(seed)
     obs = torch.as_tensor(data.obs, dtype=torch.float32)
     nxt = torch.as_tensor(data.next_obs, dtype=torch.float32)
-    act = torch.as_tensor(data.actions).long()
-    model = InverseDynamicsModel(obs.shape[1], n_actions, hidden, layers)
-    model.set_normalisation(obs, nxt - obs)
-    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
-    generator = torch.Generator().manual_seed(seed)
-    for _ in tqdm(range(epochs), desc="inverse model", unit="epoch", leave=False):
-        for idx in torch.randperm(len(obs), generator=generator).split(batch_size):
-            loss = nn.functional.cross_entropy(model(obs[idx], nxt[idx]), act[idx])
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-    return model.eval().requires_grad_(False)
+
+    def build() -> InverseDynamicsModel:
+        return InverseDynamicsModel(obs.shape[1], n_actions, hidden, layers).set_normalisation(obs, nxt - obs)
+
+    tensors = (obs, nxt, torch.as_tensor(data.actions).long())
+    return fit(build, tensors, action_cross_entropy, lr, epochs, batch_size, seed, "inverse model")
+
+
+def action_cross_entropy(
+    model: InverseDynamicsModel, obs: torch.Tensor, nxt: torch.Tensor, act: torch.Tensor
+) -> torch.Tensor:
+    """The inverse model's loss: cross-entropy of its logits for (o_t, o_{t+1}) on the taken action."""
+    return nn.functional.cross_entropy(model(obs, nxt), act)
 
 
 @torch.no_grad()
@@ -104,18 +100,13 @@ def learned_inverse_model(
 ) -> tuple[InverseDynamicsModel, float]:
     """The cached inverse model for this exact configuration (trained on first use) and its held-out
     accuracy; the data are the learned forward model's: ε-greedy source-policy transitions."""
-    key = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir")}
-    key["policy"] = policy_key
+    settings = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir")}
 
-    def build(path: Path) -> None:
-        data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
-        train, held = split_by_episode(data, holdout)
-        model = train_inverse_model(train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
-        blob = {"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1]}
-        torch.save({**blob, "accuracy": inverse_model_accuracy(model, held)}, path)
+    def train(split: Transitions, held: Transitions) -> tuple[nn.Module, dict[str, Any]]:
+        model = train_inverse_model(split, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
+        return model, {"accuracy": inverse_model_accuracy(model, held)}
 
-    path = cached_artifact(cache_dir, "inverse_model", key, "model.pt", build)
-    blob = torch.load(path, weights_only=True)
+    blob, path = pretrained("inverse_model", settings, policy, policy_key, cache_dir, train)
     want = (make_env(env_id).observation_space.shape[0],)
     model = InverseDynamicsModel(want[0], policy.n_actions, hidden, layers)
     load_cached_weights(model, blob["state_dict"], (blob["obs_dim"],), want, path, cache_dir, env_id)
@@ -208,26 +199,34 @@ class InverseDynamicsRun(TranslatorRun):
     """``method=inverse_dynamics`` as the pipeline drives it, with GSRL's metric and summary names."""
 
     label = "inverse dynamics"  # progress bar
+    resumable = False  # no checkpoints of its loop
 
     def __init__(
-        self, cfg: Any, policy: Policy, perturbation: Any, build: Callable[..., Any], policy_key: dict
+        self,
+        cfg: DictConfig,
+        spec: EnvSpec,
+        policy: Policy,
+        perturbation: Any,
+        model: Callable[..., tuple[InverseDynamicsModel, float]],
+        epsilon: float,
+        name: str = "inverse_dynamics",
     ):
         if not policy.n_actions:
             raise ConfigError(
-                f"method=inverse_dynamics is invalid for env.id={cfg.env.id!r}: allowed: envs with discrete "
+                f"method=inverse_dynamics is invalid for env.id={spec.env_id!r}: allowed: envs with discrete "
                 "actions (its inverse model classifies the taken action)"
             )
-        settings: AdaptationSettings = build(cfg.adaptation)
-        self.inverse_model, self.accuracy = build(cfg.method.model)(
-            policy=policy, policy_key=policy_key, cache_dir=cfg.cache_dir
+        self.name = name
+        settings = settings_from(cfg.adaptation)
+        self.inverse_model, self.accuracy = model(
+            policy=policy, policy_key=policy_key(cfg.policy), cache_dir=cfg.cache_dir
         )
-        env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+        env = make_env(spec.env_id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
         self.translator = translator_for(
-            cfg.env.id, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
+            spec, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
         )
-        self.normalise = self.translator.to_normalised
         self.agent = InverseDynamicsAdaptation(
-            env, policy, self.inverse_model, self.translator, settings, cfg.method.epsilon, cfg.beta, cfg.seed
+            env, policy, self.inverse_model, self.translator, settings, epsilon, cfg.beta, cfg.seed
         )
 
     def diagnostics(self) -> dict[str, Any]:

@@ -20,9 +20,11 @@ import gymnasium as gym
 import numpy as np
 
 from gsrl.errors import ConfigError
-from gsrl.specs import env_spec
+from gsrl.specs import EnvSpec, env_spec
 
 ObsFn = Callable[[np.ndarray], np.ndarray]
+# conf/perturbation/ options that scale themselves to any env (swap_scale is MountainCar's own)
+ANY_ENV_FAMILIES = ("identity", "permute", "affine", "redundant", "monotone", "noise", "chain")
 
 
 def old_box(env_id: str) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +78,8 @@ class Linear:
         if width != self.matrix.shape[1]:
             raise ConfigError(
                 f"perturbation.matrix has {self.matrix.shape[1]} columns but the observation has "
-                f"{width} entries"
+                f"{width} entries; allowed: a matrix with {width} columns, or a family drawn for any "
+                f"env: {', '.join(ANY_ENV_FAMILIES)}"
             )
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -248,11 +251,18 @@ class Compose:
         for part in self.parts:
             part_bounds = getattr(part, "bounds", None)
             if part_bounds is None:
-                dim = np.asarray(part(((low + high) / 2).astype(np.float32))).shape[-1]
+                dim = np.asarray(part(probe_point(low, high))).shape[-1]
                 low, high = np.full(dim, -np.inf), np.full(dim, np.inf)
             else:
                 low, high = part_bounds(low, high)
         return low, high
+
+
+def probe_point(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """A point inside a box to learn a function's output size from: its centre, 0 (or the finite
+    bound) along unbounded axes, e.g. CartPole's velocities."""
+    centre = np.where(np.isfinite(low) & np.isfinite(high), (low + high) / 2, 0.0)
+    return np.clip(centre, low, high).astype(np.float32)
 
 
 def import_callable(path: str, key: str) -> ObsFn:
@@ -308,7 +318,7 @@ class Custom:
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A foreign function's range is unknown: say so with infinite bounds."""
-        dim = self._one(((low + high) / 2).astype(np.float32)).shape[0]
+        dim = self._one(probe_point(low, high)).shape[0]
         return np.full(dim, -np.inf), np.full(dim, np.inf)
 
 
@@ -360,3 +370,18 @@ class PerturbationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArg
                 f"{self._shape}; the shape must not change between calls"
             )
         return out
+
+
+def check_fits(perturbation: ObsFn, spec: EnvSpec) -> None:
+    """Fail in one line, before any training or cache write, if the perturbation cannot encode this
+    env's observations: its width, and finite outputs over the spec's state box (corners, centre)."""
+    env = gym.make(spec.env_id)
+    PerturbationWrapper(env, perturbation)  # the new space's bounds check the width
+    env.close()
+    states = spec.grid(3)  # the box's corners, edge midpoints and centre
+    encoded = np.asarray(perturbation(spec.observe(states)), dtype=np.float64)
+    if not np.all(np.isfinite(encoded)):
+        raise ConfigError(
+            f"perturbation={type(perturbation).__name__} returned non-finite values on env.id="
+            f"{spec.env_id!r}'s old observations; allowed: a map with finite outputs over the state box"
+        )

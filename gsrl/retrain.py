@@ -15,10 +15,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from omegaconf import DictConfig
 
+from gsrl.envs import make_env
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
-from gsrl.policies import quiet_logger
+from gsrl.policies import Policy, quiet_logger
+from gsrl.specs import EnvSpec
 
 
 class Retrain:
@@ -26,11 +29,24 @@ class Retrain:
 
     label = "retrain"  # progress bar
     artifact = ("dqn.zip", "retrained_dqn")  # the saved model's file name and its W&B artifact name
-    normalise = None  # no translator: no ground-truth translation errors
+    resumable = False  # SB3's replay buffer and schedules are not in gsrl's checkpoints
+    adapts_translator = False  # no translator: no ground-truth translation errors
 
-    def __init__(self, env: gym.Env, hyperparams: dict[str, Any], seed: int):
+    def __init__(
+        self,
+        cfg: DictConfig,
+        spec: EnvSpec,
+        policy: Policy,
+        perturbation: Any,
+        hyperparams: dict[str, Any],
+        name: str = "retrain",
+    ):
+        """A fresh DQN on the perturbed env, with the same full-state initialisation as GSRL's
+        training env (``policy``, the source, is not used: retraining throws it away)."""
         from stable_baselines3 import DQN
 
+        self.name = name
+        env = make_env(spec.env_id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise ConfigError(
                 f"method=retrain is invalid for env.id={env.unwrapped.spec.id!r}: allowed: envs with "
@@ -39,7 +55,7 @@ class Retrain:
         params = dict(hyperparams)
         params["policy_kwargs"] = dict(params.get("policy_kwargs") or {})
         try:
-            self.model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
+            self.model = DQN("MlpPolicy", env, seed=cfg.seed, device="cpu", verbose=0, **params)
         except TypeError as exc:  # an unknown or misspelt hyperparameter
             raise ConfigError(f"method.hyperparams={hyperparams!r} is invalid: {exc}") from None
         self.model.set_logger(quiet_logger())

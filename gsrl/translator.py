@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from gsrl.specs import env_spec
+from gsrl.specs import EnvSpec
 
 
 class PopulationMLP(nn.Module):
@@ -147,10 +147,11 @@ class Translator(nn.Module):
         return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
 
 
-def translator_for(env_id: str, new_dim: int, hidden: int, members: int, normalise_input: bool) -> Translator:
-    """μ and μ⁻¹ for env_id's old observations, in the normalised units of its spec's old box
+def translator_for(
+    spec: EnvSpec, new_dim: int, hidden: int, members: int, normalise_input: bool
+) -> Translator:
+    """μ and μ⁻¹ for the env's old observations, in the normalised units of its spec's old box
     (finite even where gymnasium's own Box is not)."""
-    spec = env_spec(env_id)
     return Translator(
         new_dim=new_dim,
         old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from gsrl.adaptation import AdaptationSettings
+from gsrl.settings import AdaptationSettings, settings_from
 from gsrl.config import validate
 from gsrl.dynamics import LearnedForwardModel, MountainCarOracle
 from gsrl.envs import make_env
@@ -64,7 +64,6 @@ def test_option_composes_and_validates(compose_cfg, sb3_zip, group, option):
     cfg = compose_cfg(f"{group}={option}", *extra)
     OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     validate(cfg)
-    assert cfg.cache_dir != "~/.cache/gsrl"
 
 
 @pytest.mark.parametrize("option", ["custom", "identity", "swap_scale"])
@@ -123,15 +122,19 @@ def test_forward_model_options_instantiate(compose_cfg):
     assert len(list(Path(cfg.cache_dir).glob("forward_model/*/model.pt"))) == 1
 
 
-@pytest.mark.parametrize("option", ["paper", "robust"])
-def test_adaptation_options_instantiate(compose_cfg, option):
-    """Adaptation presets build AdaptationSettings with every field set from the yaml."""
-    cfg = compose_cfg(f"adaptation={option}")
-    settings = instantiate(cfg.adaptation)
-    assert isinstance(settings, AdaptationSettings)
-    yaml = OmegaConf.to_container(cfg.adaptation, resolve=True)
-    yaml.pop("_target_")
-    assert {k: getattr(settings, k) for k in yaml} == yaml
+def test_robust_preset_is_the_schemas_defaults(compose_cfg):
+    """adaptation=robust (the default) composes to AdaptationSettings() itself: one set of defaults."""
+    assert settings_from(compose_cfg("adaptation=robust").adaptation) == AdaptationSettings()
+    assert settings_from(compose_cfg().adaptation) == AdaptationSettings()
+
+
+def test_paper_preset_lists_only_what_differs(compose_cfg):
+    """Every key of paper.yaml changes a default, and the composed preset differs in those keys only."""
+    listed = OmegaConf.to_container(OmegaConf.load(CONF / "adaptation" / "paper.yaml"))
+    paper = vars(settings_from(compose_cfg("adaptation=paper").adaptation))
+    defaults = vars(AdaptationSettings())
+    assert {k for k in defaults if paper[k] != defaults[k]} == set(listed)
+    assert paper["targets"] == "stored" and paper["population"] == 1
 
 
 @pytest.mark.parametrize("option, cls", [("none", NullLogger), ("wandb", WandbLogger)])
@@ -174,14 +177,10 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
         ("adaptation.population=0", "adaptation.population"),
         ("adaptation.lr=0", "adaptation.lr"),
         ("adaptation.epsilon=1.5", "adaptation.epsilon"),
-        ("adaptation.targets=later", "adaptation.targets"),
-        ("adaptation.target_network=soft", "adaptation.target_network"),
-        ("adaptation.tau=0", "adaptation.tau"),
-        ("adaptation.gradient=both", "adaptation.gradient"),
-        ("adaptation.target_network=polyak", "adaptation.gradient"),  # the robust preset's gradient=full
-        ("adaptation.targets=stored", "adaptation.gradient"),
         ("adaptation.pairs_per_window=0", "adaptation.pairs_per_window"),
-        ("adaptation.explore_hold=0", "adaptation.explore_hold"),
+        ("adaptation.target_update_every=0", "adaptation.target_update_every"),
+        ("adaptation.selection_ema=0", "adaptation.selection_ema"),
+        ("adaptation.lr_final=-1", "adaptation.lr_final"),
         ("adaptation.scale_free_loss=sometimes", "adaptation.scale_free_loss"),
         ("adaptation.acting_average=1.5", "adaptation.acting_average"),
         ("adaptation.acting_average=often", "adaptation.acting_average"),
@@ -200,6 +199,26 @@ def test_schema_rejects_wrong_types(compose_cfg):
     """The structured schema catches a non-integer lookahead at composition time."""
     with pytest.raises(Exception, match="lookahead"):
         compose_cfg("lookahead=ten")
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("adaptation.targets=later", ["adaptation.targets", "attached, stored"]),  # an enum: its values
+        ("adaptation.population=many", ["adaptation.population"]),
+        ("adaptation.tau=0.01", ["adaptation.tau"]),  # a removed knob is an unknown key, not ignored
+        ("adaptation.gradient=full", ["adaptation.gradient"]),
+    ],
+)
+def test_adaptation_schema_names_the_key_at_composition(compose_cfg, override, words):
+    """The adaptation group is typed: a wrong type, enum value or unknown key fails when composing,
+    and the error names the key (and an enum's allowed values)."""
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException) as info:
+        compose_cfg(override)
+    message = f"{info.value} {info.value.__cause__}"
+    assert all(w in message for w in words), message
 
 
 # --- property tests: random bad values are rejected naming the key, random good ones accepted ---

@@ -3,6 +3,8 @@
 # plus beta × reconstruction. Uses the adaptation preset's translator and optimiser keys (hidden, lr,
 # batch_size, buffer_size, learning_starts, normalise_input, huber_delta) with one translator;
 # ignores forward_model, lookahead and GSRL's population, targets and selection keys.
+_target_: gsrl.inverse_dynamics.InverseDynamicsRun
+_partial_: true
 name: inverse_dynamics
 epsilon: 0.2      # exploration: the taken actions are the labels, so they must vary
 model:            # f⁻¹: MLP on [o_t, Δo] -> action logits, cached like forward_model=learned

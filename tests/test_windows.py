@@ -1,0 +1,119 @@
+"""λ-step windows: true futures of their starts, masked at episode ends, sampled uniformly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_adaptation import ENV, PERTURBATIONS, SPEC, make_agent
+
+from gsrl.dynamics import MountainCarOracle, rollout
+from gsrl.envs import make_env
+
+
+def replay(perturbation: str, max_steps: int, seed: int, episodes: list[dict]):
+    """Re-run the recorded actions in a fresh env: per episode (obs, hidden states, ended)."""
+    env = make_env(ENV, PERTURBATIONS[perturbation](), True, max_steps)
+    out = []
+    obs, _ = env.reset(seed=seed)
+    for k, rec in enumerate(episodes):
+        if k:
+            obs, _ = env.reset()
+        seen, hidden, ended = [obs], [SPEC.get_state(env).copy()], False
+        for a in rec["actions"]:
+            obs, _, terminated, truncated, _ = env.step(a)
+            seen.append(obs)
+            hidden.append(SPEC.get_state(env).copy())
+            ended = terminated or truncated
+        out.append((np.array(seen), np.array(hidden), ended))
+    return out
+
+
+def window_masks(buf) -> np.ndarray:
+    """(size, λ) bool: which steps of each stored window are real (the buffer stores lengths)."""
+    return np.arange(buf.actions.shape[1])[None] < buf.length[: buf.size, None]
+
+
+def expected_windows(episodes, lookahead: int):
+    """(start index, real steps) of every window, in the order the docstring promises."""
+    windows = []
+    for e, (obs, _, ended) in enumerate(episodes):
+        t_end = len(obs) - 1
+        for t in range(1, t_end + 1):
+            if t >= lookahead:
+                windows.append((e, t - lookahead, lookahead))
+            if ended and t == t_end:
+                windows += [(e, s, t - s) for s in range(max(0, t - lookahead + 1), t)]
+    return windows
+
+
+@pytest.mark.parametrize("perturbation", ["identity", "swap_scale"])
+def test_windows_are_true_futures_that_stop_at_episode_ends(perturbation):
+    """Every stored window is a real λ-step future of its start, masked after the episode ends."""
+    lookahead, max_steps, seed = 5, 30, 3
+    agent = make_agent(perturbation, lookahead, max_steps, seed, record=True)
+    for _ in range(400):
+        agent.step()
+    assert agent.episodes >= 10 and agent.updates > 0
+    episodes = replay(perturbation, max_steps, seed, agent.env.episodes)
+    for rec, (obs, _, ended) in zip(agent.env.episodes, episodes, strict=True):
+        np.testing.assert_array_equal(np.array(rec["obs"]), obs)  # the replay is the same world
+        assert ended == rec["ended"]
+    windows = expected_windows(episodes, lookahead)
+    buf = agent.buffer
+    assert buf.size == len(windows)
+    masks = window_masks(buf)
+    partial = 0
+    perturb = PERTURBATIONS[perturbation]()
+    oracle = MountainCarOracle()
+    for i, (e, s, k) in enumerate(windows):
+        obs, hidden, _ = episodes[e]
+        actions = np.array(agent.env.episodes[e]["actions"])
+        np.testing.assert_array_equal(buf.start[i], obs[s])
+        np.testing.assert_array_equal(masks[i], np.arange(lookahead) < k)
+        np.testing.assert_array_equal(buf.actions[i, :k], actions[s : s + k])
+        np.testing.assert_array_equal(buf.future[i, :k], obs[s + 1 : s + 1 + k])
+        assert np.all(buf.future[i, k:] == 0) and np.all(buf.actions[i, k:] == 0)
+        # the true dynamics from the TRUE start state reproduce the stored observations
+        true_start = torch.tensor(hidden[s][None])
+        pred = rollout(oracle, true_start, torch.tensor(buf.actions[i : i + 1, :k]))[0].numpy()
+        np.testing.assert_allclose(perturb(pred), buf.future[i, :k], rtol=1e-6, atol=1e-7)
+        partial += k < lookahead
+    assert partial >= 4 * (lookahead - 1)  # many episode ends were exercised
+
+
+def test_windows_with_lookahead_longer_than_episodes():
+    """λ larger than an episode yields only masked windows, one per real start."""
+    agent = make_agent(lookahead=12, max_steps=8, learning_starts=10_000, record=True)
+    while agent.episodes < 5:
+        agent.step()
+    assert agent.buffer.size == agent.env_steps  # every real start has exactly one window
+    lengths = [len(e["actions"]) for e in agent.env.episodes[:5]]
+    expected = np.concatenate([np.arange(t, 0, -1) for t in lengths])
+    np.testing.assert_array_equal(window_masks(agent.buffer).sum(1), expected)
+
+
+def test_sampled_k_is_uniform_inside_each_window():
+    """k of a sampled pair is uniform over its window's real steps (the paper's replay of pairs)."""
+    agent = make_agent(lookahead=10, max_steps=30)
+    for _ in range(200):
+        agent.step()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(0), 200_000)
+    k = k[:, 0]
+    assert (k < buf.length[idx]).all() and (k >= 0).all()
+    full = buf.length[idx] == 10
+    np.testing.assert_allclose(np.bincount(k[full], minlength=10) / full.sum(), 0.1, atol=0.005)
+
+
+def test_pairs_per_window_draws_batch_size_pairs_from_fewer_windows():
+    """pairs_per_window m: ⌈B / m⌉ windows, m pairs inside each, every k inside its window."""
+    agent = make_agent(lookahead=6, pairs_per_window=4, batch_size=30)
+    for _ in range(120):
+        agent.step()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(0), 30, per_window=4)
+    assert idx.shape == (8,) and k.shape == (8, 4)  # 32 pairs: the batch rounded up to whole windows
+    assert ((k >= 0) & (k < buf.length[idx, None])).all()
+    pairs = agent.sample()
+    assert pairs.obs_plus.shape == (8 * 4, 2) and pairs.start.shape == (8, 2) and pairs.stored is None
