@@ -10,7 +10,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import torch
@@ -20,8 +20,11 @@ from tqdm.auto import tqdm
 from gsrl.cache import cached_artifact
 from gsrl.envs import make_env
 from gsrl.errors import ConfigError
+from gsrl.fastpaths import fast_path, require_equal
 from gsrl.oracles import ORACLES, MountainCarOracle  # noqa: F401  (re-exported)
 from gsrl.policies import Policy, env_action, random_action
+
+Model = TypeVar("Model", bound=nn.Module)
 
 
 class ForwardModel(Protocol):
@@ -58,12 +61,13 @@ class TransitionMLP(nn.Module):
         for name in ("obs_mean", "obs_std", "delta_mean", "delta_std"):
             self.register_buffer(name, torch.zeros(obs_dim) if "mean" in name else torch.ones(obs_dim))
 
-    def set_normalisation(self, obs: torch.Tensor, delta: torch.Tensor) -> None:
+    def set_normalisation(self: Model, obs: torch.Tensor, delta: torch.Tensor) -> Model:
         """Fit shifts and scales of o and Δo on the training split (a step's Δo is tiny next to o)."""
         self.obs_mean.copy_(obs.mean(0))
         self.obs_std.copy_(obs.std(0).clamp_min(1e-6))
         self.delta_mean.copy_(delta.mean(0))
         self.delta_std.copy_(delta.std(0).clamp_min(1e-8))
+        return self
 
 
 def folded_steps(
@@ -95,11 +99,7 @@ def folded_steps(
         if keep:
             saved.append(h)
         for i in range(len(hidden_w)):
-            h = h.to(hidden_b[i].dtype)
-            if packed:
-                h = torch.ops.mkldnn._linear_pointwise(h, hidden_w[i], hidden_b[i], "relu", [], "")
-            else:
-                h = torch.relu(torch.addmm(hidden_b[i], h, hidden_w[i]))
+            h = hidden_relu(h.to(hidden_b[i].dtype), hidden_w[i], hidden_b[i], packed)
             if keep:
                 saved.append(h)
         obs = torch.addmm(obs + out_b, h.to(start.dtype), out_w)
@@ -112,6 +112,7 @@ def folded_steps_backward(
     saved: list[torch.Tensor],
     hidden_wt: list[torch.Tensor],
     packed: bool,
+    native_mask: bool,
     obs_w_t: torch.Tensor,
     out_w_t: torch.Tensor,
 ) -> torch.Tensor:
@@ -123,17 +124,50 @@ def folded_steps_backward(
         k = steps - 1 - back
         g = g + grad_out[k]
         top = saved[k * n + n - 1]
-        gh = torch.ops.aten.threshold_backward(torch.mm(g, out_w_t).to(top.dtype), top, 0.0)
+        gh = relu_backward(torch.mm(g, out_w_t).to(top.dtype), top, native_mask)
         for down in range(n - 1):
             i = n - 2 - down
-            if packed:
-                gh = torch.ops.mkldnn._linear_pointwise(gh, hidden_wt[i], None, "none", [], "")
-            else:
-                gh = torch.mm(gh, hidden_wt[i])
             below = saved[k * n + i]
-            gh = torch.ops.aten.threshold_backward(gh.to(below.dtype), below, 0.0)
+            gh = hidden_transposed(gh, hidden_wt[i], packed)
+            gh = relu_backward(gh.to(below.dtype), below, native_mask)
         g = g + torch.mm(gh, obs_w_t)
     return g
+
+
+def hidden_relu(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, packed: bool) -> torch.Tensor:
+    """relu(h Wᵀ + b) of a hidden layer whose W is in kernel form (:func:`kernel_weight`); packed, one
+    oneDNN call with the ReLU fused (a private op: see :func:`packed_bf16`)."""
+    if packed:
+        return torch.ops.mkldnn._linear_pointwise(h, w, b, "relu", [], "")
+    return torch.relu(torch.addmm(b, h, w))
+
+
+def hidden_transposed(g: torch.Tensor, wt: torch.Tensor, packed: bool) -> torch.Tensor:
+    """g W of a hidden layer for the backward, ``wt`` being Wᵀ in kernel form."""
+    if packed:
+        return torch.ops.mkldnn._linear_pointwise(g, wt, None, "none", [], "")
+    return torch.mm(g, wt)
+
+
+def relu_backward(grad: torch.Tensor, out: torch.Tensor, native: bool) -> torch.Tensor:
+    """``grad`` where the ReLU output ``out`` is positive, else 0: aten's one-kernel threshold_backward
+    (an internal op: see :func:`native_relu_backward`) if ``native``, else masked_fill, the same bits."""
+    if native:
+        return torch.ops.aten.threshold_backward(grad, out, 0.0)
+    return grad.masked_fill(out <= 0, 0.0)
+
+
+def kernel_weight(weight: torch.Tensor, packed: bool) -> torch.Tensor:
+    """A linear ``weight`` (out, in) as the kernels multiply by its transpose: a contiguous (in, out)
+    copy, or packed, oneDNN's blocked copy. Reordering on every call is most of a small matmul's cost in
+    bfloat16 (1.3-1.5x at 64-128 rows on AMX); float32's plain addmm is faster unpacked. 128 (the
+    robust defaults' rollout rows) is only a hint: any batch size works."""
+    if packed:
+        return torch.ops.mkldnn._reorder_linear_weight(weight.contiguous(), 128)
+    return weight.T.clone(memory_format=torch.contiguous_format)
+
+
+EAGER_KERNELS = (folded_steps, folded_steps_backward)
 
 
 @functools.cache
@@ -141,9 +175,74 @@ def scripted_kernels() -> tuple[Callable, Callable]:
     """The two loops above compiled by TorchScript, whose interpreter dispatches the ~10 small ops of
     each step with less overhead than Python: a λ = 10 rollout of 128 rows with its backward took
     2.6 ms against 3.5 eager, with the same bits (2026-12-15). Compiled once per process."""
-    with warnings.catch_warnings():  # torch.jit is deprecated (for torch.compile) but still here
-        warnings.simplefilter("ignore", DeprecationWarning)
+    with warnings.catch_warnings():
+        # deprecated for torch.compile: a DeprecationWarning, in torch 2.14 a FutureWarning
+        warnings.filterwarnings("ignore", message="`torch.jit.script` is deprecated")
         return torch.jit.script(folded_steps), torch.jit.script(folded_steps_backward)
+
+
+def rollout_kernels() -> tuple[Callable, Callable]:
+    """The kernels rollouts run: TorchScript's where :func:`torchscript` passed, else the eager ones."""
+    return scripted_kernels() if torchscript() else EAGER_KERNELS
+
+
+@fast_path("mkldnn_packed_bf16")
+def packed_bf16() -> bool:
+    """oneDNN's packed bfloat16 layers (private mkldnn ops), where this torch and CPU support bfloat16:
+    both kernel uses give the unpacked path's result on a tiny integer-valued layer (exact in any order
+    of summation)."""
+    if not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        return False
+    gen = torch.Generator().manual_seed(0)
+    w, x, b = (torch.randint(-2, 3, size, generator=gen).bfloat16() for size in ((8, 8), (4, 8), (8,)))
+    fast, public = (hidden_relu(x, kernel_weight(w, p), b, p) for p in (True, False))
+    require_equal(fast, public, "mkldnn._linear_pointwise with ReLU")
+    fast, public = (hidden_transposed(x, kernel_weight(w.T, p), p) for p in (True, False))
+    require_equal(fast, public, "mkldnn._linear_pointwise")
+    return True
+
+
+@fast_path("threshold_backward")
+def native_relu_backward() -> bool:
+    """aten's threshold_backward masks as masked_fill does, at 0, -0 and NaN ReLU outputs too."""
+    grad = torch.tensor([1.0, -2.0, 3.0, 4.0, -5.0])
+    out = torch.tensor([0.0, 1.0, -1.0, float("nan"), -0.0])
+    require_equal(relu_backward(grad, out, True), relu_backward(grad, out, False), "aten.threshold_backward")
+    return True
+
+
+@fast_path("torchscript")
+def torchscript() -> bool:
+    """TorchScript (deprecated by torch) still compiles the two kernels, and they compute what the eager
+    functions do on a tiny integer-valued model (exact in any order of operations)."""
+    gen = torch.Generator().manual_seed(0)
+    model = LearnedForwardModel(2, 3, hidden=4, layers=2)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.copy_(torch.randint(-1, 2, p.shape, generator=gen))
+    layers = model.fold().folded
+    start = torch.randint(-1, 2, (3, 2), generator=gen).float()
+    actions = torch.randint(0, 3, (3, 2), generator=gen)
+    grad_out = torch.randint(-1, 2, (2, 3, 2), generator=gen).float()
+    fast_run, public_run = (
+        kernel_outputs(k, layers, start, actions, grad_out) for k in (scripted_kernels(), EAGER_KERNELS)
+    )
+    for fast, public in zip(fast_run, public_run, strict=True):
+        require_equal(fast, public, "a TorchScript rollout kernel")
+    return True
+
+
+def kernel_outputs(
+    kernels: tuple[Callable, Callable],
+    layers: FoldedLayers,
+    start: torch.Tensor,
+    actions: torch.Tensor,
+    grad_out: torch.Tensor,
+) -> list[torch.Tensor]:
+    """Everything ``kernels`` compute for ``layers``: the predictions, the kept ReLU outputs and
+    ∂/∂start of ``grad_out`` (what :func:`torchscript` compares)."""
+    out, saved = kernels[0](*layers.step_args(start, actions, True))
+    return [out, *saved, kernels[1](*layers.backward_args(grad_out, saved))]
 
 
 @dataclass(frozen=True)
@@ -164,26 +263,24 @@ class FoldedLayers:
     obs_w_t: torch.Tensor  # obs_w and out_w transposed, for the backward
     out_w_t: torch.Tensor
 
+    def step_args(self, start: torch.Tensor, actions: torch.Tensor, keep: bool) -> tuple:
+        """:func:`folded_steps`'s arguments for these layers."""
+        actions = actions.long() if self.discrete else actions
+        weights = (self.obs_w, self.act_w, self.bias, self.hidden_w, self.hidden_b, self.packed)
+        return (start, actions, self.discrete, *weights, self.out_w, self.out_b, keep)
+
+    def backward_args(self, grad_out: torch.Tensor, saved: list[torch.Tensor]) -> tuple:
+        """:func:`folded_steps_backward`'s arguments for these layers."""
+        mask = native_relu_backward()
+        return (grad_out, saved, self.hidden_wt, self.packed, mask, self.obs_w_t, self.out_w_t)
+
     def steps(self, start: torch.Tensor, actions: torch.Tensor, keep: bool) -> tuple[torch.Tensor, list]:
-        """:func:`folded_steps` of these layers (scripted)."""
-        return scripted_kernels()[0](
-            start,
-            actions.long() if self.discrete else actions,
-            self.discrete,
-            self.obs_w,
-            self.act_w,
-            self.bias,
-            self.hidden_w,
-            self.hidden_b,
-            self.packed,
-            self.out_w,
-            self.out_b,
-            keep,
-        )
+        """:func:`folded_steps` of these layers (TorchScript's where it runs)."""
+        return rollout_kernels()[0](*self.step_args(start, actions, keep))
 
     def steps_backward(self, grad_out: torch.Tensor, saved: list[torch.Tensor]) -> torch.Tensor:
-        """:func:`folded_steps_backward` of these layers (scripted)."""
-        return scripted_kernels()[1](grad_out, saved, self.hidden_wt, self.packed, self.obs_w_t, self.out_w_t)
+        """:func:`folded_steps_backward` of these layers (TorchScript's where it runs)."""
+        return rollout_kernels()[1](*self.backward_args(grad_out, saved))
 
 
 class LearnedForwardModel(TransitionMLP):
@@ -256,23 +353,15 @@ class LearnedForwardModel(TransitionMLP):
         last_b = linears[-1].bias.float() * self.delta_std + self.delta_mean
         hidden = linears[1:-1]
         bf16 = bool(hidden) and hidden[0].weight.dtype == torch.bfloat16
-        packed = bf16 and torch.ops.mkldnn._is_mkldnn_bf16_supported()  # false without oneDNN
-        # oneDNN's blocked copies: reordering the weights on every call is most of a small matmul's
-        # cost in bfloat16 (1.3-1.5x at 64-128 rows on AMX); float32's plain addmm is faster unpacked.
-        # 128 (the robust defaults' rollout rows) is only a hint: any batch size works.
-        reorder = torch.ops.mkldnn._reorder_linear_weight
-        as_in_out = (lambda m: reorder(m.weight, 128)) if packed else (lambda m: m.weight.T.contiguous())
-        as_out_in = (
-            (lambda m: reorder(m.weight.T.contiguous(), 128)) if packed else (lambda m: m.weight.clone())
-        )
+        packed = bf16 and packed_bf16()  # oneDNN's blocked copies (see kernel_weight)
         self.folded = FoldedLayers(
             discrete=bool(self.n_actions),
             obs_w=obs_w.T.contiguous(),
             act_w=act_w.contiguous(),
             bias=bias,
-            hidden_w=[as_in_out(m) for m in hidden],
+            hidden_w=[kernel_weight(m.weight, packed) for m in hidden],
             hidden_b=[m.bias.clone() for m in hidden],
-            hidden_wt=[as_out_in(m) for m in hidden],
+            hidden_wt=[kernel_weight(m.weight.T, packed) for m in hidden],
             packed=packed,
             out_w=last_w.T.contiguous(),
             out_b=last_b,
@@ -346,6 +435,32 @@ def split_by_episode(data: Transitions, holdout: float) -> tuple[Transitions, Tr
     return pick(train), pick(~train)
 
 
+def fit(
+    build: Callable[[], Model],
+    tensors: tuple[torch.Tensor, ...],
+    loss_fn: Callable[..., torch.Tensor],
+    lr: float,
+    epochs: int,
+    batch_size: int,
+    seed: int,
+    desc: str,
+) -> Model:
+    """The pre-change models' one training loop: the model ``build`` makes from seed ``seed`` (its
+    initial weights), trained with Adam on ``loss_fn(model, *batch)`` over ``epochs`` of seeded random
+    minibatches of ``tensors`` (rows), then frozen."""
+    torch.manual_seed(seed)
+    model = build()
+    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    generator = torch.Generator().manual_seed(seed)
+    for _ in tqdm(range(epochs), desc=desc, unit="epoch", leave=False):
+        for idx in torch.randperm(len(tensors[0]), generator=generator).split(batch_size):
+            loss = loss_fn(model, *(t[idx] for t in tensors))
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+    return model.eval().requires_grad_(False)
+
+
 def train_forward_model(
     data: Transitions,
     n_actions: int,
@@ -357,23 +472,24 @@ def train_forward_model(
     seed: int,
 ) -> LearnedForwardModel:
     """Fit Δo with MSE and Adam on normalised inputs and outputs."""
-    torch.manual_seed(seed)
     obs = torch.as_tensor(data.obs, dtype=torch.float32)
-    act = torch.as_tensor(data.actions)
     delta = torch.as_tensor(data.next_obs, dtype=torch.float32) - obs
-    action_dim = 0 if n_actions else int(np.prod(data.actions.shape[1:]))
-    model = LearnedForwardModel(obs.shape[1], n_actions, hidden, layers, action_dim)
-    model.set_normalisation(obs, delta)
-    target = (delta - model.delta_mean) / model.delta_std
-    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
-    generator = torch.Generator().manual_seed(seed)
-    for _ in tqdm(range(epochs), desc="forward model", unit="epoch", leave=False):
-        for idx in torch.randperm(len(obs), generator=generator).split(batch_size):
-            loss = nn.functional.mse_loss(model.normalised_delta(obs[idx], act[idx]), target[idx])
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-    return model.eval().requires_grad_(False)
+    d, action_dim = obs.shape[1], 0 if n_actions else int(np.prod(data.actions.shape[1:]))
+
+    def build() -> LearnedForwardModel:
+        return LearnedForwardModel(d, n_actions, hidden, layers, action_dim).set_normalisation(obs, delta)
+
+    tensors = (obs, torch.as_tensor(data.actions), delta)
+    return fit(build, tensors, delta_mse, lr, epochs, batch_size, seed, "forward model")
+
+
+def delta_mse(
+    model: LearnedForwardModel, obs: torch.Tensor, act: torch.Tensor, delta: torch.Tensor
+) -> torch.Tensor:
+    """The forward model's loss: MSE of the net's Δo code against the true Δo in the same units."""
+    return nn.functional.mse_loss(
+        model.normalised_delta(obs, act), (delta - model.delta_mean) / model.delta_std
+    )
 
 
 def lookahead_windows(data: Transitions, lookahead: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -494,21 +610,14 @@ def learned(
     float32) and folded for rollouts; ``dtype`` is the precision its hidden layers then run in
     (bfloat16 on a CPU with AMX: the robust loop 1.5x faster, the DQN π's model's λ = 10 error
     0.0276 -> 0.0278 on a run's validation transitions; ``auto``: see :func:`inference_dtype`)."""
-    key = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir", "dtype")}
-    key["policy"] = policy_key
+    settings = {k: v for k, v in locals().items() if k not in ("policy", "policy_key", "cache_dir", "dtype")}
     net_dtype = inference_dtype(dtype)  # before training: a bad value fails at once
 
-    def build(path: Path) -> None:
-        data = collect_transitions(env_id, policy, transitions, epsilon, seed, full_state_init)
-        train, _ = split_by_episode(data, holdout)
-        model = train_forward_model(train, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
-        action_dim = 0 if policy.n_actions else int(np.prod(data.actions.shape[1:]))
-        torch.save(
-            {"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1], "action_dim": action_dim}, path
-        )
+    def train(split: Transitions, _: Transitions) -> tuple[nn.Module, dict[str, Any]]:
+        model = train_forward_model(split, policy.n_actions, hidden, layers, lr, epochs, batch_size, seed)
+        return model, {"action_dim": 0 if policy.n_actions else int(np.prod(split.actions.shape[1:]))}
 
-    path = cached_artifact(cache_dir, "forward_model", key, "model.pt", build)
-    blob = torch.load(path, weights_only=True)
+    blob, path = pretrained("forward_model", settings, policy, policy_key, cache_dir, train)
     env = make_env(env_id)
     want = (env.observation_space.shape[0], 0 if policy.n_actions else int(np.prod(env.action_space.shape)))
     found = (blob["obs_dim"], blob.get("action_dim", 0))
@@ -516,6 +625,30 @@ def learned(
     load_cached_weights(model, blob["state_dict"], found, want, path, cache_dir, env_id)
     model.net.to(net_dtype)
     return model.eval().requires_grad_(False).fold()
+
+
+def pretrained(
+    kind: str,
+    settings: dict[str, Any],
+    policy: Policy,
+    policy_key: dict,
+    cache_dir: str,
+    train: Callable[[Transitions, Transitions], tuple[nn.Module, dict[str, Any]]],
+) -> tuple[dict[str, Any], Path]:
+    """The cached blob of a pre-change model for these exact ``settings`` (the arguments of
+    :func:`learned` or ``learned_inverse_model``) and its path, built on first use: ``train`` of the
+    training and held-out episodes of ε-greedy source-policy transitions gives the model and extras."""
+    s = settings
+
+    def build(path: Path) -> None:
+        data = collect_transitions(
+            s["env_id"], policy, s["transitions"], s["epsilon"], s["seed"], s["full_state_init"]
+        )
+        model, extras = train(*split_by_episode(data, s["holdout"]))
+        torch.save({"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1], **extras}, path)
+
+    path = cached_artifact(cache_dir, kind, {**settings, "policy": policy_key}, "model.pt", build)
+    return torch.load(path, weights_only=True), path
 
 
 def load_cached_weights(
