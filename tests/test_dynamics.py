@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import logging
+import types
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 import torch
 
 from gsrl.dynamics import (
+    EAGER_KERNELS,
     LearnedForwardModel,
     MountainCarOracle,
     Transitions,
@@ -19,13 +22,17 @@ from gsrl.dynamics import (
     learned,
     lookahead_windows,
     oracle,
+    packed_bf16,
     rollout,
+    rollout_kernels,
     rollout_prefix,
+    scripted_kernels,
     split_by_episode,
     stepwise_rollout,
     train_forward_model,
 )
 from gsrl.errors import ConfigError
+from gsrl.fastpaths import fast_paths, forget
 from gsrl.policies import MountainCarHeuristic
 
 ENV = "MountainCar-v0"
@@ -191,21 +198,25 @@ def test_folded_forward_model_is_the_same_function(n_actions, action_dim):
     torch.testing.assert_close(folded_grad, plain_grad, rtol=1e-5, atol=1e-6)
 
 
+def _frozen_model(n_actions: int, action_dim: int, dtype: torch.dtype, layers: int) -> LearnedForwardModel:
+    """A small random forward model, unfolded, its hidden layers in ``dtype``."""
+    torch.manual_seed(0)
+    model = LearnedForwardModel(3, n_actions, hidden=32, layers=layers, action_dim=action_dim)
+    model.set_normalisation(torch.randn(100, 3) * 2 + 1, torch.randn(100, 3) * 0.1)
+    model.net.to(dtype)
+    return model.eval().requires_grad_(False)
+
+
 @pytest.mark.parametrize("layers", [1, 3])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("n_actions, action_dim", [(3, 0), (0, 2)], ids=["one-hot", "continuous"])
 def test_folded_rollout_matches_autograd_through_its_steps(n_actions, action_dim, dtype, layers):
     """The folded rollout (TorchScript loops, a hand-written backward and, in bfloat16, oneDNN's packed
     layers) gives the predictions and the ∂/∂start of autograd through λ steps of the unfolded model."""
-    torch.manual_seed(0)
-    model = LearnedForwardModel(3, n_actions, hidden=32, layers=layers, action_dim=action_dim)
-    model.set_normalisation(torch.randn(100, 3) * 2 + 1, torch.randn(100, 3) * 0.1)
-    model.net.to(dtype)
-    model.eval().requires_grad_(False)
+    model = _frozen_model(n_actions, action_dim, dtype, layers)
     unfolded = copy.deepcopy(model)
     model.fold()
-    bf16_hidden = dtype == torch.bfloat16 and layers > 1 and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-    assert model.folded.packed == bf16_hidden
+    assert model.folded.packed == (dtype == torch.bfloat16 and layers > 1 and packed_bf16())
     start = torch.randn(40, 3, requires_grad=True)
     actions = torch.randint(0, 3, (40, 6)) if n_actions else torch.randn(40, 6, 2)
     weights = torch.randn(40, 6, 3)
@@ -222,6 +233,92 @@ def test_folded_rollout_matches_autograd_through_its_steps(n_actions, action_dim
         copied = copy.deepcopy(model)  # packed weights are opaque tensors: the copy folds again
         assert copied.folded is not None
         torch.testing.assert_close(copied.rollout(start, actions), fused, rtol=0, atol=0)
+
+
+def _rollout_and_gradient(model: LearnedForwardModel) -> tuple[torch.Tensor, torch.Tensor]:
+    """A folded λ = 6 rollout of 40 one-hot rows and its ∂/∂start of a weighted sum."""
+    gen = torch.Generator().manual_seed(1)
+    start = torch.randn(40, 3, generator=gen).requires_grad_()
+    actions = torch.randint(0, 3, (40, 6), generator=gen)
+    preds = model.rollout(start, actions)
+    (grad,) = torch.autograd.grad((preds * torch.randn(40, 6, 3, generator=gen)).sum(), start)
+    return preds.detach(), grad
+
+
+@pytest.fixture
+def redecide():
+    """Fast-path decisions (and TorchScript's kernels) made afresh for this test's torch, and again for
+    the next test's."""
+    forget()
+    scripted_kernels.cache_clear()
+    yield
+    forget()
+    scripted_kernels.cache_clear()
+
+
+def test_rollouts_run_the_fast_paths_where_torch_has_their_ops():
+    """With today's torch the probes pass: TorchScript kernels, aten's threshold_backward in the backward
+    and, where this torch and CPU support bfloat16, oneDNN's packed layers."""
+    paths = fast_paths()
+    assert paths["torchscript"] and paths["threshold_backward"]
+    assert paths["mkldnn_packed_bf16"] == torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    assert rollout_kernels() == scripted_kernels() and rollout_kernels()[0] is not EAGER_KERNELS[0]
+    model = _frozen_model(3, 0, torch.float32, layers=2).fold()
+    assert model.folded.backward_args(torch.zeros(1), [])[4]  # the kernels' native_mask
+
+
+def _raises(*args, **kwargs):
+    raise RuntimeError("simulated: this op's schema changed")
+
+
+LINEAR_POINTWISE = getattr(torch.ops.mkldnn, "_linear_pointwise", None)  # today's, before any test patches it
+
+
+def _drops_the_relu(x, w, b, attr, scalars, algorithm):
+    """A _linear_pointwise that changed meaning: it ignores the fused activation."""
+    return LINEAR_POINTWISE(x, w, b, "none", scalars, algorithm)
+
+
+PACKED, MASK, SCRIPT = "mkldnn_packed_bf16", "threshold_backward", "torchscript"
+MKLDNN, BF16, F32 = torch.ops.mkldnn, torch.bfloat16, torch.float32
+# a simulated torch -> the fast path that must fall back, its model's dtype, and what the torch lacks
+# (replaced by None: gone) or has changed
+SIMULATED = {
+    "mkldnn ops gone": (PACKED, BF16, torch.ops, "mkldnn", types.SimpleNamespace()),
+    "_linear_pointwise raises": (PACKED, BF16, MKLDNN, "_linear_pointwise", _raises),
+    "_linear_pointwise changed": (PACKED, BF16, MKLDNN, "_linear_pointwise", _drops_the_relu),
+    "threshold_backward raises": (MASK, F32, torch.ops.aten, "threshold_backward", _raises),
+    "torch.jit.script gone": (SCRIPT, F32, torch.jit, "script", None),
+}
+
+
+@pytest.mark.parametrize("simulated", SIMULATED)
+def test_rollouts_fall_back_to_public_torch_where_a_private_op_is_gone_or_changed(
+    simulated, monkeypatch, redecide, caplog
+):
+    """Each fast path's fallback gives the fast path's rollout and gradient: bit for bit where the same
+    arithmetic runs (eager loops for TorchScript's, masked_fill for threshold_backward), to bfloat16's
+    rounding where packed oneDNN layers become addmm; the path is reported off, with a warning."""
+    path, dtype, owner, name, replacement = SIMULATED[simulated]
+    if dtype == torch.bfloat16 and not packed_bf16():
+        pytest.skip("this torch or CPU has no packed bfloat16 path to fall back from")
+    model = _frozen_model(3, 0, dtype, layers=3)
+    fast = _rollout_and_gradient(copy.deepcopy(model).fold())
+    forget()
+    scripted_kernels.cache_clear()
+    if replacement is None:
+        monkeypatch.delattr(owner, name)
+    else:
+        monkeypatch.setattr(owner, name, replacement)
+    with caplog.at_level(logging.WARNING, logger="gsrl.fastpaths"):
+        public = _rollout_and_gradient(copy.deepcopy(model).fold())
+        assert not fast_paths()[path]
+    assert f"fast path {path} is off" in caplog.text
+    for got, want in zip(public, fast, strict=True):
+        if dtype == torch.float32:
+            assert torch.equal(got, want)
+        else:
+            torch.testing.assert_close(got, want, rtol=1e-2, atol=1e-2)
 
 
 def test_learned_forward_model_is_cached(tmp_path):
