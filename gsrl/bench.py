@@ -224,14 +224,14 @@ def compose_and_warm(overrides: list[str]) -> None:
     ``threads`` (the default, all cores, made collecting forward-model data 27x slower beside a
     busy core: 577 vs 15,533 env steps/s)."""
     import torch
-    from hydra.utils import instantiate
 
-    from gsrl.pipeline import build_policy, policy_cache_key
+    from gsrl.cache import policy_key
+    from gsrl.config import build
 
     cfg = compose(overrides)
     torch.set_num_threads(cfg.threads)
-    policy = build_policy(cfg)
-    instantiate(cfg.forward_model)(policy=policy, policy_key=policy_cache_key(cfg), cache_dir=cfg.cache_dir)
+    policy = build(cfg.policy)
+    build(cfg.forward_model)(policy=policy, policy_key=policy_key(cfg.policy), cache_dir=cfg.cache_dir)
 
 
 if __name__ == "__main__":
