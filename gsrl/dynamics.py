@@ -567,8 +567,8 @@ BF16_UNITS = ("amx_bf16", "avx512_bf16")  # CPU features with bfloat16 matmul in
 
 
 def cpu_capabilities() -> dict[str, Any]:
-    """This CPU's features and name as torch reports them (torch >= 2.6; older: none known)."""
-    return getattr(torch.cpu, "get_capabilities", dict)()
+    """This CPU's features and name as torch reports them."""
+    return torch.cpu.get_capabilities()
 
 
 def bf16_units() -> list[str]:

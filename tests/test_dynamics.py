@@ -33,6 +33,7 @@ from gsrl.dynamics import (
 )
 from gsrl.errors import ConfigError
 from gsrl.fastpaths import fast_paths, forget
+from gsrl.inverse_dynamics import train_inverse_model
 from gsrl.policies import MountainCarHeuristic
 
 ENV = "MountainCar-v0"
@@ -154,6 +155,20 @@ def test_split_by_episode_holds_out_the_requested_fraction(episodes, holdout, ex
     train, hold = split_by_episode(data, holdout)
     assert len(np.unique(hold.episode)) == expected_held
     assert len(np.unique(train.episode)) == episodes - expected_held
+
+
+@pytest.mark.parametrize("train", [train_forward_model, train_inverse_model], ids=["forward", "inverse"])
+def test_pre_change_training_is_a_function_of_its_seed(train):
+    """dynamics.fit, both pre-change models' loop, seeds all it draws (initial weights, minibatches): the
+    same seed gives the same weights bit for bit whatever the global RNG was, another seed others."""
+    data = _toy([30] * 6)
+    torch.manual_seed(123)
+    first = train(data, 3, 16, 2, 1e-2, 2, 32, 0).state_dict()
+    torch.manual_seed(456)
+    again = train(data, 3, 16, 2, 1e-2, 2, 32, 0).state_dict()
+    other = train(data, 3, 16, 2, 1e-2, 2, 32, 1).state_dict()
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    assert not torch.equal(first["net.0.weight"], other["net.0.weight"])
 
 
 def test_learned_forward_model_beats_no_change_baseline():
