@@ -14,7 +14,7 @@ class FusedAdam(torch.optim.Adam):
     """PyTorch's fused CPU Adam stepped by one direct kernel call. ``Optimizer.step``'s per-call
     bookkeeping (hooks, grouping by device, the step counters' ``_foreach_add_``) cost more than the
     kernel on the translator's 8 small tensors. Same kernel, arguments and state, so the same weights
-    bit for bit (tests/test_adaptation.py); one param group, every parameter with a gradient. Where
+    bit for bit (tests/test_optim.py); one param group, every parameter with a gradient. Where
     the private kernel is gone or changed (see :func:`direct_fused_adam`), torch's own fused step."""
 
     def __init__(self, params: Any, lr: float):
