@@ -295,7 +295,14 @@ class Custom:
         if obs.ndim == 1:
             return self._one(obs)
         flat = obs.reshape(-1, obs.shape[-1])
-        out = np.stack([self._one(row) for row in flat])
+        rows = [self._one(row) for row in flat]
+        shapes = sorted({row.shape for row in rows})
+        if len(shapes) > 1:
+            raise ConfigError(
+                f"perturbation.fn={self.path!r} returned shapes {shapes} for different observations; "
+                "the shape must not change between calls"
+            )
+        out = np.stack(rows)
         return out.reshape(*obs.shape[:-1], out.shape[-1])
 
     def _one(self, obs: np.ndarray) -> np.ndarray:

@@ -154,6 +154,18 @@ def quiet_logger():
     return Logger(folder=None, output_formats=[])
 
 
+def labelled_progress_bar(label: str) -> Any:
+    """SB3's progress bar with a label saying what trains (its own bar has none)."""
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+
+    class Labelled(ProgressBarCallback):
+        def _on_training_start(self) -> None:
+            super()._on_training_start()
+            self.pbar.set_description(label)
+
+    return Labelled()
+
+
 def train_sb3(env_id: str, algo: str, seed: int, timesteps: int, hyperparams: dict[str, Any], path: Path):
     """Train an SB3 model on the *original* encoding (rl-baselines3-zoo hyperparameters)."""
     env = gym.make(env_id)
@@ -162,7 +174,9 @@ def train_sb3(env_id: str, algo: str, seed: int, timesteps: int, hyperparams: di
     params["policy_kwargs"] = dict(params.get("policy_kwargs") or {})
     model = sb3_algorithm(algo)("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
     model.set_logger(quiet_logger())
-    model.learn(total_timesteps=timesteps, progress_bar=True)
+    model.learn(
+        total_timesteps=timesteps, callback=labelled_progress_bar(f"source policy: {algo} on {env_id}")
+    )
     model.save(path)
     env.close()
 

@@ -30,7 +30,6 @@ class Retrain:
     label = "retrain"  # progress bar
     artifact = ("dqn.zip", "retrained_dqn")  # the saved model's file name and its W&B artifact name
     resumable = False  # SB3's replay buffer and schedules are not in gsrl's checkpoints
-    adapts_translator = False  # no translator: no ground-truth translation errors
 
     def __init__(
         self,

@@ -24,7 +24,6 @@ class Runner(Protocol):
     label: str  # progress bar
     artifact: tuple[str, str]  # the saved model's file name and its W&B artifact name
     resumable: bool  # has state_dict/load_state_dict: checkpoints and resume=true
-    adapts_translator: bool  # learns a translator μ (translator metrics, ground-truth errors)
 
     @property
     def env_steps(self) -> int: ...
@@ -51,7 +50,6 @@ class TranslatorRun:
     """The part of a runner that trains a translator in a step loop (``self.agent``)."""
 
     artifact = ("translator.pt", "translator")
-    adapts_translator = True
     agent: Any  # a loop with step(), env_steps and episodes
     translator: Translator
 

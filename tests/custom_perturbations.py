@@ -35,3 +35,10 @@ def fails_once(obs: np.ndarray) -> np.ndarray:
     if readings == FAIL_AT:
         raise RuntimeError(f"sensor glitch at reading {FAIL_AT}")
     return three_features(obs)
+
+
+def mix_all(obs: np.ndarray) -> np.ndarray:
+    """A smooth nonlinear re-encoding of any number of channels that mixes all of them."""
+    n = len(obs)
+    mixing = np.eye(n) + 0.3 * np.roll(np.eye(n), 1, axis=1)
+    return np.tanh(mixing @ np.asarray(obs, dtype=np.float64))

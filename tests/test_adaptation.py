@@ -73,7 +73,15 @@ def make_agent(
         normalise_input=s.normalise_input,
     )
     return GSRL(
-        env, MountainCarHeuristic(), MountainCarOracle(), translator, s, lookahead, beta=1.0, steps=steps, seed=seed
+        env,
+        MountainCarHeuristic(),
+        MountainCarOracle(),
+        translator,
+        s,
+        lookahead,
+        beta=1.0,
+        steps=steps,
+        seed=seed,
     )
 
 

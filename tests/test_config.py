@@ -13,7 +13,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from gsrl.settings import AdaptationSettings, settings_from
 from gsrl.config import validate
 from gsrl.dynamics import LearnedForwardModel, MountainCarOracle
 from gsrl.envs import make_env
@@ -21,6 +20,7 @@ from gsrl.errors import ConfigError
 from gsrl.loggers import NullLogger, WandbLogger
 from gsrl.perturbations import Custom, Identity, Linear
 from gsrl.policies import MountainCarHeuristic, SB3Policy
+from gsrl.settings import AdaptationSettings, settings_from
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 

@@ -19,10 +19,6 @@ CENTRE = torch.tensor([-0.3, 0.0])
 HALF_RANGE = torch.tensor([0.9, 0.07])
 
 
-def normalise(x: torch.Tensor) -> torch.Tensor:
-    return (x - CENTRE) / HALF_RANGE
-
-
 def exact_inverse(obs_plus: torch.Tensor) -> torch.Tensor:
     """μ* for swap_scale: [2·v, p/2] -> [p, v]."""
     return torch.stack([2 * obs_plus[..., 1], obs_plus[..., 0] / 2], dim=-1)
@@ -30,7 +26,7 @@ def exact_inverse(obs_plus: torch.Tensor) -> torch.Tensor:
 
 @pytest.fixture(scope="module")
 def evaluator() -> Evaluator:
-    return Evaluator(ENV, SPEC, SWAP, MountainCarHeuristic(), normalise, episodes=4, seed=100, grid=15)
+    return Evaluator(SPEC, SWAP, MountainCarHeuristic(), episodes=4, seed=100, grid=15)
 
 
 def test_perfect_translator_recovers_exactly(evaluator):

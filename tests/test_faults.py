@@ -81,7 +81,7 @@ def summary_numbers(out: Path) -> dict:
 def metrics_rows(out: Path) -> list[dict]:
     """metrics.csv without the wall clock."""
     with (out / "metrics.csv").open() as fh:
-        return [{k: v for k, v in row.items() if k != "time/wall_s"} for row in csv.DictReader(fh)]
+        return [{k: v for k, v in row.items() if k != "time/adaptation_s"} for row in csv.DictReader(fh)]
 
 
 # ------------------------------------------------------------------ checkpoint and resume
@@ -89,10 +89,10 @@ def metrics_rows(out: Path) -> list[dict]:
     "settings",
     [
         {},
-        {"target_network": "off", "gradient": "full", "acting_average": 0.05},
-        {"targets": "stored", "target_network": "hard", "target_update_every": 40, "normalise_input": False},
+        {"acting_average": 0.05},
+        {"targets": "stored", "target_update_every": 40, "normalise_input": False},
     ],
-    ids=["recompute-polyak", "recompute-full-acting-average", "stored-hard"],
+    ids=["attached", "attached-acting-average", "stored"],
 )
 def test_loop_continues_from_its_state_dict_exactly(settings):
     """A new loop loaded with another's state (and its env's) then runs exactly as the original goes on."""
@@ -102,7 +102,8 @@ def test_loop_continues_from_its_state_dict_exactly(settings):
     original = make_agent(**kwargs)
     for _ in range(130):  # mid-episode, with pending windows, after restarts
         original.step()
-    assert original.restarts > 0 and original.pending and len(original.traj_act) > 0
+    assert original.population.restarts > 0 and original.collector.pending
+    assert len(original.collector.traj_act) > 0
     snapshot = original.state_dict(), env_state(original.env, SPEC), global_rng_state()
     resumed = make_agent(**kwargs, seed=7)  # another seed: everything must come from the state
     resumed.load_state_dict(snapshot[0])
@@ -112,14 +113,21 @@ def test_loop_continues_from_its_state_dict_exactly(settings):
         for _ in range(120):
             agent.step()
     assert resumed.env_steps == original.env_steps == 250 and resumed.episodes == original.episodes
-    assert resumed.selected == original.selected and resumed.restarts == original.restarts
+    assert resumed.selected == original.selected
+    assert resumed.population.restarts == original.population.restarts
     for key, value in original.translator.state_dict().items():
         assert torch.equal(resumed.translator.state_dict()[key], value), key
-    for copy_mu in ("target_mu", "acting_mu"):
-        for key, value in getattr(original, copy_mu).state_dict().items():
-            assert torch.equal(getattr(resumed, copy_mu).state_dict()[key], value), (copy_mu, key)
+    for copy_of in ("target_mu", "acting_mu"):
+        for key, value in copy_mu(original, copy_of).items():
+            assert torch.equal(copy_mu(resumed, copy_of)[key], value), (copy_of, key)
     assert (resumed.buffer.future == original.buffer.future).all()
     assert original.buffer.size == resumed.buffer.size
+
+
+def copy_mu(agent, which: str) -> dict:
+    """The weights of the loop's copy of μ (the stored targets' μ̄, the acting average), if it has one."""
+    mu = agent.target_mu if which == "target_mu" else agent.population.acting_mu
+    return {} if mu is None else mu.state_dict()
 
 
 def test_env_state_restores_the_sensor_noise_stream():
@@ -160,7 +168,7 @@ def test_killed_job_resumes_to_the_same_numbers(launch, tmp_path):
     proc = spawn(tmp_path, *args, f"hydra.run.dir={killed}")
     kill_when(proc, lambda: (killed / CHECKPOINT).exists())
     assert not (killed / "summary.json").exists()
-    assert load(killed / CHECKPOINT)["runner"]["agent"]["env_steps"] in (200, 400, 600)
+    assert load(killed / CHECKPOINT)["runner"]["agent"]["collector"]["counters"][0] in (200, 400, 600)
     proc = launch(*args, "resume=true", f"hydra.run.dir={killed}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert summary_numbers(killed) == summary_numbers(full)

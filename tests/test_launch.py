@@ -6,6 +6,7 @@ import csv
 import json
 
 import pytest
+from test_sweeps import override_dirname, wandb_records
 
 pytestmark = pytest.mark.slow
 
@@ -47,7 +48,14 @@ def test_single_run_writes_summary_metrics_and_offline_wandb_run(launch, tmp_pat
     assert (out / "translator.pt").is_file() and (out / ".hydra" / "config.yaml").is_file()
     runs = list((out / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and list(runs[0].glob("run-*.wandb"))
+    assert wandb_records(out)["run"].display_name == override_dirname(out)  # named by its overrides
+    assert "policy=heuristic" in override_dirname(out)
     assert "[gsrl] finished" in proc.stdout
+    assert not (out / ".gsrl-run.lock").exists()  # the run's claim on its dir ends with it
+    # the wall-time column counts from the adaptation's start, not the pre-change training's
+    assert (
+        0 <= float(rows[0]["time/adaptation_s"]) < float(rows[-1]["time/adaptation_s"]) <= summary["wall_s"]
+    )
 
 
 def test_multirun_sweep_writes_one_job_dir_per_value(launch, tmp_path):
@@ -166,6 +174,38 @@ def test_custom_perturbation_from_pythonpath(launch, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "finished"
     assert summary["config"]["perturbation"]["fn"] == "custom_perturbations.three_features"
+
+
+def test_perturbation_that_does_not_fit_the_env_fails_before_any_training(launch, tmp_path):
+    """env=cartpole perturbation=swap_scale (MountainCar's 2 × 2 matrix): one line naming the key and
+    the perturbations that fit, before the source policy (a DQN here) is trained or cached."""
+    cache = tmp_path / "cache"
+    proc = launch(
+        "env=cartpole", "perturbation=swap_scale", f"cache_dir={cache}", f"hydra.run.dir={tmp_path / 'o'}"
+    )
+    line = one_line_error(proc)
+    assert line.startswith("gsrl: error: perturbation.matrix has 2 columns but the observation has 4 entries")
+    assert "allowed:" in line and "affine" in line and "redundant" in line
+    assert not (cache / "policy").exists() and not (cache / "forward_model").exists()
+
+
+def test_custom_perturbation_of_every_channel_runs_on_cartpole(launch, tmp_path):
+    """perturbation=custom on CartPole, whose velocity bounds are infinite: the output size is probed
+    at a finite point, and a smooth map that mixes all four channels runs."""
+    out = tmp_path / "custom"
+    proc = launch(
+        "env=cartpole",
+        *FAST,
+        "logger=none",
+        "perturbation=custom",
+        "perturbation.fn=custom_perturbations.mix_all",
+        "steps=50",
+        "eval_every=50",
+        f"cache_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={out}",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads((out / "summary.json").read_text())["status"] == "finished"
 
 
 def test_unwritable_sweep_dir_is_one_line(launch, tmp_path):

@@ -314,3 +314,37 @@ def test_full_state_init_draws_states_inside_the_box_reproducibly(seed):
     second = make_env(ENV, Identity(), full_state_init=True).reset(seed=seed)[0]
     np.testing.assert_array_equal(first, second)
     assert np.all(first >= LOW.astype(np.float32)) and np.all(first <= HIGH.astype(np.float32))
+
+
+def test_check_fits_names_the_families_that_fit_another_env():
+    """A matrix drawn for MountainCar on CartPole: one line naming the key and what fits any env."""
+    from gsrl.perturbations import ANY_ENV_FAMILIES, check_fits
+    from gsrl.specs import env_spec
+
+    with pytest.raises(ConfigError) as info:
+        check_fits(Linear([[0.0, 2.0], [0.5, 0.0]]), env_spec("CartPole-v1"))
+    message = str(info.value)
+    assert message.startswith("perturbation.matrix has 2 columns but the observation has 4 entries")
+    assert all(family in message for family in ANY_ENV_FAMILIES) and "\n" not in message
+    check_fits(Linear(np.eye(4)[::-1].tolist()), env_spec("CartPole-v1"))  # a 4-column matrix fits
+
+
+def test_check_fits_rejects_non_finite_outputs_over_the_state_box():
+    """A map that overflows on part of the state box is rejected before any training."""
+    from gsrl.perturbations import check_fits
+    from gsrl.specs import env_spec
+
+    blows_up = Linear([[1e39, 0.0], [0.0, 1.0]])  # float32 overflow at any nonzero position
+    with pytest.raises(ConfigError, match="non-finite values on env.id='MountainCar-v0'"):
+        check_fits(blows_up, env_spec("MountainCar-v0"))
+
+
+def test_custom_bounds_probe_a_finite_point_of_an_unbounded_box():
+    """CartPole's velocities are unbounded: the output size is learnt at a finite point, not at NaN."""
+    import custom_perturbations
+
+    fn = Custom("custom_perturbations.mix_all")
+    low = np.array([-4.8, -np.inf, -0.42, -np.inf])
+    new_low, new_high = fn.bounds(low, -low)
+    assert new_low.shape == (4,) and np.all(np.isinf(new_low)) and np.all(np.isinf(new_high))
+    assert custom_perturbations.mix_all(np.zeros(4)).shape == (4,)

@@ -63,7 +63,7 @@ def test_retrain_is_reproducible(compose_cfg, tmp_path):
 
     def rows(out):
         return [
-            {k: v for k, v in r.items() if k != "time/wall_s"}
+            {k: v for k, v in r.items() if k != "time/adaptation_s"}
             for r in read_metrics(tmp_path / out / "metrics.csv")
         ]
 
@@ -71,11 +71,25 @@ def test_retrain_is_reproducible(compose_cfg, tmp_path):
     assert rows("c") != rows("a")
 
 
-def test_bad_method_name_is_one_config_error_naming_the_key(compose_cfg, tmp_path):
-    """An unknown method.name stops the run before any output is written."""
-    with pytest.raises(ConfigError, match=r"method\.name='finetune'.*retrain"):
-        run(compose_cfg(*FAST, "method.name=finetune"), output_dir=tmp_path / "never")
+def test_a_runner_that_cannot_be_imported_is_one_config_error(compose_cfg, tmp_path):
+    """A method whose _target_ names no runner class stops the run before any output is written."""
+    with pytest.raises(ConfigError, match=r"method\._target_='gsrl\.finetune\.Finetune' is not importable"):
+        run(compose_cfg(*FAST, "method._target_=gsrl.finetune.Finetune"), output_dir=tmp_path / "never")
     assert not (tmp_path / "never").exists()
+
+
+def test_retraining_takes_the_envs_own_dqn_hyperparameters(compose_cfg):
+    """method=retrain's DQN is the env's zoo DQN (conf/env/*.yaml), so CartPole retrains with CartPole's
+    values; one key can still be overridden alone, without touching the source policy's."""
+    from omegaconf import OmegaConf
+
+    for env in ("mountain_car", "cartpole", "acrobot"):
+        cfg = compose_cfg(f"env={env}", "method=retrain")
+        assert OmegaConf.to_container(cfg.method.hyperparams, resolve=True) == OmegaConf.to_container(
+            cfg.env.dqn.hyperparams, resolve=True
+        )
+    cfg = compose_cfg("env=cartpole", "method=retrain", "method.hyperparams.learning_starts=100")
+    assert cfg.method.hyperparams.learning_starts == 100 and cfg.policy.hyperparams.learning_starts == 1000
 
 
 def test_bad_dqn_hyperparameter_is_a_config_error(compose_cfg, tmp_path):
@@ -116,14 +130,16 @@ def test_retrain_rejects_continuous_actions(compose_cfg, tmp_path):
         )
 
 
-def test_training_leaves_no_sb3_log_dirs_in_the_temp_dir(tmp_path, monkeypatch):
+def test_training_leaves_no_sb3_log_dirs_in_the_temp_dir(compose_cfg, tmp_path, monkeypatch):
     """SB3's default logger makes an empty tempdir/SB3-<time> per learn(); ours writes nowhere."""
     import tempfile
 
-    from gsrl.envs import make_env
+    from gsrl.perturbations import Identity
     from gsrl.retrain import Retrain
+    from gsrl.specs import env_spec
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    cfg = compose_cfg(*FAST, "method=retrain")
     hyperparams = {"learning_starts": 10, "buffer_size": 100, "batch_size": 8}
-    Retrain(make_env("MountainCar-v0"), hyperparams, seed=0).train(20, lambda: None)
+    Retrain(cfg, env_spec(cfg.env.id), None, Identity(), hyperparams).train(20, lambda: None)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith("SB3-")] == []

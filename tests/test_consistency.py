@@ -1,0 +1,172 @@
+"""The consistency loss: targets are f's rollouts from translated starts, and the written-out gradient
+is autograd's gradient of equation 9 as defined, in both target modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_adaptation import make_agent
+
+from gsrl.adaptation import GSRL
+from gsrl.consistency import (
+    Pairs,
+    gather_targets,
+    insertion_targets,
+    scale_free_score,
+    window_rollouts,
+)
+from gsrl.dynamics import rollout, rollout_prefix
+
+
+def filled(targets: str = "attached", **settings) -> GSRL:
+    """A loop with a few hundred windows and no updates yet (its translator is still the initial one)."""
+    agent = make_agent(
+        "swap_scale", lookahead=6, population=3, learning_starts=10_000, targets=targets, **settings
+    )
+    for _ in range(150):
+        agent.step()
+    agent.flush()
+    return agent
+
+
+def test_insertion_targets_are_rollouts_from_the_target_copy():
+    """ô = f^k(μ̄(o⁺_s)) in normalised old units, for every member: the stored targets' definition."""
+    agent = filled("stored")
+    tr = agent.translator
+    with torch.no_grad():  # move μ̄ away from μ: using the wrong one shows
+        for p in agent.target_mu.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    start, actions = agent.buffer.start[:32], agent.buffer.actions[:32]
+    targets = insertion_targets(tr, agent.target_mu, agent.forward_model, start, actions)
+    assert targets.shape == (32, 3, 6, 2)
+    x0 = tr.to_old(agent.target_mu(tr.standardise(torch.from_numpy(start))))
+    for m in range(3):
+        expected = tr.to_normalised(rollout(agent.forward_model, x0[m], torch.from_numpy(actions)))
+        np.testing.assert_allclose(targets[:, m], expected.numpy(), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("per_window", [1, 4])
+def test_attached_targets_are_the_full_rollout_at_each_pairs_horizon(per_window):
+    """The pairs' targets out of the windows' shared rollouts equal the λ-step rollout picked at k,
+    also when several pairs share a window."""
+    agent = filled()
+    tr, buf = agent.translator, agent.buffer
+    idx, k = buf.sample(np.random.default_rng(1), 40, per_window=per_window)
+    x0 = tr(torch.from_numpy(buf.start[idx]))  # μ(o⁺_s) in old units, every member: (P, W, d)
+    with torch.no_grad():
+        got = gather_targets(tr, window_rollouts(agent.forward_model, x0, buf.actions[idx], k), k)
+    full = torch.stack(
+        [rollout(agent.forward_model, x0[m], torch.from_numpy(buf.actions[idx])) for m in range(3)]
+    )
+    want = tr.to_normalised(
+        full[:, torch.arange(len(idx)).repeat_interleave(per_window), torch.from_numpy(k).reshape(-1)]
+    )
+    torch.testing.assert_close(got, want)
+
+
+def test_window_rollouts_are_differentiable_in_the_start_translations():
+    """With grad on, the rollouts carry the graph back to x0 (what the attached gradient flows through),
+    and give the same numbers as without."""
+    agent = filled()
+    buf = agent.buffer
+    idx, k = buf.sample(np.random.default_rng(1), 32, per_window=4)
+    x0 = agent.translator(torch.from_numpy(buf.start[idx])).detach().requires_grad_()
+    with torch.enable_grad():
+        attached = window_rollouts(agent.forward_model, x0, buf.actions[idx], k)
+    with torch.no_grad():
+        constant = window_rollouts(agent.forward_model, x0, buf.actions[idx], k)
+    assert attached.requires_grad and not constant.requires_grad
+    torch.testing.assert_close(attached.detach(), constant)
+    attached.square().sum().backward()
+    assert x0.grad.abs().sum() > 0
+
+
+def autograd_loss(agent: GSRL, pairs: Pairs) -> torch.Tensor:
+    """Equation 9 of every member (P,), written with autograd from its definition: the reference for
+    the written-out gradient of :mod:`gsrl.consistency`."""
+    tr, s = agent.translator, agent.s
+    obs_plus = torch.from_numpy(pairs.obs_plus)
+    if pairs.stored is not None:
+        target = torch.from_numpy(pairs.stored).transpose(0, 1)
+    else:  # attached: from the online μ, with the gradient through the rollout
+        x0 = tr(torch.from_numpy(pairs.start))
+        members, windows = x0.shape[:2]
+        kt = torch.from_numpy(pairs.k)
+        preds = rollout_prefix(
+            agent.forward_model,
+            x0.reshape(members * windows, -1),
+            torch.from_numpy(pairs.actions).repeat(members, 1),
+            (kt.max(1).values + 1).repeat(members),
+        ).reshape(members, windows, -1, 2)
+        rows = torch.arange(windows).repeat_interleave(pairs.k.shape[1])
+        target = tr.to_normalised(preds[:, rows, torch.from_numpy(pairs.k).reshape(-1)])
+    y = tr.encode(obs_plus)
+    huber = torch.nn.functional.huber_loss
+    per_dim = huber(y, target, delta=s.huber_delta, reduction="none").mean(1)
+    trans = (per_dim / y.var(1).clamp_min(1e-6) if s.scale_free_loss else per_dim).mean(1)
+    recon = tr.decode(y)
+    target_recon = tr.standardise(obs_plus).expand_as(recon)
+    rec = huber(recon, target_recon, delta=s.huber_delta, reduction="none").mean((1, 2))
+    return trans + agent.loss.beta * rec
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"targets": "attached", "scale_free_loss": False},
+        {"targets": "attached", "scale_free_loss": True},
+        {"targets": "attached", "scale_free_loss": False, "huber_delta": 0.05},
+        {"targets": "stored", "scale_free_loss": False},
+        {"targets": "stored", "scale_free_loss": True, "huber_delta": 0.05},
+    ],
+)
+def test_written_out_gradient_equals_autograd_of_equation_9(settings):
+    """The hand-written gradient (translator, decoder, and with attached targets through the rollout
+    into μ(o⁺_s)) equals autograd's of the loss as defined, for every member."""
+    agent = filled(**settings)
+    pairs = agent.sample()
+    params = list(agent.translator.parameters())
+    losses = autograd_loss(agent, pairs)
+    losses.sum().backward()
+    want = [p.grad.clone() for p in params]
+    for p in params:
+        p.grad = None
+    loss = agent.loss_and_gradients(pairs)
+    per_dim = loss.per_dim
+    if agent.s.scale_free_loss:
+        per_dim = per_dim / loss.translations.var(2).clamp_min(1e-6)
+    torch.testing.assert_close(per_dim.mean(1) + agent.loss.beta * loss.reconstruction, losses.detach())
+    for p, g in zip(params, want, strict=True):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+def test_an_update_moves_the_weights_as_autograd_and_adam_would():
+    """One ``update`` (written-out gradient, fused Adam) gives the weights that autograd's gradient of
+    equation 9 and a plain Adam step give: the gradients' layout is one the fused kernel reads right."""
+    agent = filled(scale_free_loss=False, lr_final=None)
+    rng_state = agent.rng.bit_generator.state
+    pairs = agent.sample()
+    params = list(agent.translator.parameters())
+    autograd_loss(agent, pairs).sum().backward()
+    want = [p.detach().clone().requires_grad_() for p in params]
+    for w, p in zip(want, params, strict=True):
+        w.grad, p.grad = p.grad, None
+    torch.optim.Adam(want, lr=agent.s.lr, foreach=False).step()
+    agent.rng.bit_generator.state = rng_state  # the update draws the same pairs
+    agent.update()
+    for p, w in zip(params, want, strict=True):
+        torch.testing.assert_close(p, w, rtol=1e-5, atol=1e-6)
+
+
+def test_scale_free_score_ignores_shrinking_toward_a_point():
+    """Shrinking translations by c (quadratic loss shrinks by c²) leaves the selection score unchanged."""
+    torch.manual_seed(0)
+    y = torch.randn(3, 64, 2)
+    per_dim = torch.rand(3, 2) * 1e-2
+    rec = torch.rand(3)
+    base = scale_free_score(per_dim, y, rec, beta=1.0)
+    shrunk = scale_free_score(per_dim * 0.1**2, y * 0.1, rec, beta=1.0)
+    torch.testing.assert_close(base, shrunk)
+    raw_shrunk = per_dim.mean(1) * 0.1**2 + rec
+    assert (raw_shrunk < per_dim.mean(1) + rec).all()  # the raw loss would prefer the shrunk map
