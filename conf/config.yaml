@@ -27,7 +27,8 @@ eval:
   seed: 10000             # episode i uses seed eval.seed + i
   grid: 41                # grid × grid true states for agreement, gt error and policy maps
   return_tolerance: 0.05  # recovered: return within 5 % of the source policy's ...
-  agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid
+  agreement_threshold: 0.95  # ... and agreement >= 95 % on the grid ...
+  balanced_threshold: 0.9    # ... and >= 90 % averaged over π's actions (a near-constant policy cannot)
   policy_maps: 4          # policy-map checkpoints besides step 0, evenly spaced evaluations ...
   map_steps: null         # ... or these env steps (also evaluated), e.g. [0,5000,10000] (figure 7)
   action_tolerance: 0.2   # continuous actions agree when every entry differs by less (Pendulum: 5 % of [-2, 2])

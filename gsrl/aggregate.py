@@ -11,7 +11,14 @@ from typing import Any
 
 import numpy as np
 
-MEAN_STD_KEYS = ("final_return", "final_agreement", "source_return", "wall_s", "env_steps_per_s")
+MEAN_STD_KEYS = (
+    "final_return",
+    "final_agreement",
+    "final_balanced_agreement",
+    "source_return",
+    "wall_s",
+    "env_steps_per_s",
+)
 
 
 def count(n: int, noun: str) -> str:
@@ -88,6 +95,10 @@ COLUMNS: tuple[Column, ...] = (
     ),
     ("final return", lambda s: plus_minus(s["final_return"], ".1f", finished_seeds(s))),
     ("final agreement", lambda s: plus_minus(s["final_agreement"], ".3f", finished_seeds(s))),
+    (
+        "final balanced agreement",
+        lambda s: plus_minus(s["final_balanced_agreement"], ".3f", finished_seeds(s)),
+    ),
     ("wall time per job (s)", lambda s: plus_minus(s["wall_s"], ".1f", finished_seeds(s))),
 )
 THROUGHPUT: tuple[Column, ...] = (

@@ -36,6 +36,8 @@ PER_SEED_KEYS = (
     "recovered_at_end",
     "final_return",
     "final_agreement",
+    "final_balanced_agreement",
+    "final_gt_error",
     "error",
 )
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")

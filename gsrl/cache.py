@@ -31,7 +31,8 @@ def policy_key(policy: DictConfig) -> dict[str, Any]:
     """The config that determines the source policy (plus the file's hash for ``policy=sb3``): the
     key of every pre-change artifact trained on its transitions."""
     key = OmegaConf.to_container(policy, resolve=True)
-    key.pop("cache_dir", None)
+    for unrelated in ("cache_dir", "min_return", "attempts"):  # they decide no weight of π
+        key.pop(unrelated, None)
     path = key.get("path")
     if path and Path(path).expanduser().is_file():
         key["sha256"] = hashlib.sha256(Path(path).expanduser().read_bytes()).hexdigest()

@@ -61,6 +61,15 @@ def run_episodes(
     return Episodes(returns, lengths, np.concatenate(seen), np.concatenate(truth))
 
 
+def action_classes(actions: np.ndarray) -> np.ndarray:
+    """π's grid actions as classes for the balanced agreement: the indices themselves, or for
+    continuous actions the quartile of the first entry (a saturated torque is one class)."""
+    if actions.ndim == 1:
+        return actions
+    first = actions.reshape(len(actions), -1)[:, 0]
+    return np.searchsorted(np.unique(np.quantile(first, [0.25, 0.5, 0.75])), first, side="right")
+
+
 class Evaluator:
     """Evaluation metrics of a translator, or of any actor on o⁺, against the source policy's reference.
 
@@ -90,6 +99,7 @@ class Evaluator:
         self.grid_old = spec.observe(self.grid_states)
         self.grid_new = torch.as_tensor(perturbation(self.grid_old), dtype=torch.float32)
         self.grid_actions = policy_actions(policy, self.grid_old)
+        self.grid_classes = action_classes(self.grid_actions)
         source = run_episodes(
             self.env_id, None, lambda o: policy_actions(policy, o), self.seeds, spec, max_episode_steps
         )
@@ -115,12 +125,13 @@ class Evaluator:
             eps = run_episodes(
                 self.env_id, self.perturbation, act, self.seeds, self.spec, self.max_episode_steps
             )
-        agreement = self.agreement(self.grid_actor_actions(act_new))
+        grid_actions = self.grid_actor_actions(act_new)
         metrics = {
             "eval/return": float(eps.returns.mean()),
             "eval/return_std": float(eps.returns.std()),
             "eval/episode_length": float(eps.lengths.mean()),
-            "eval/agreement": agreement,
+            "eval/agreement": self.agreement(grid_actions),
+            "eval/balanced_agreement": self.balanced_agreement(grid_actions),
         }
         return metrics, eps
 
@@ -151,12 +162,23 @@ class Evaluator:
         return out
 
     def agreement(self, actions: np.ndarray) -> float:
-        """Fraction of grid states where ``actions`` match π(g(s)): equal indices, or continuous
-        actions within ``action_tolerance`` in every entry."""
+        """Fraction of grid states where ``actions`` match π(g(s)) (:meth:`matches`)."""
+        return float(self.matches(actions).mean())
+
+    def matches(self, actions: np.ndarray) -> np.ndarray:
+        """Per grid state, whether ``actions`` match π(g(s)): equal indices, or continuous actions
+        within ``action_tolerance`` in every entry."""
         if self.policy.n_actions:
-            return float((actions == self.grid_actions).mean())
-        gap = np.abs(actions - self.grid_actions).reshape(len(actions), -1).max(1)
-        return float((gap < self.action_tolerance).mean())
+            return actions == self.grid_actions
+        return np.abs(actions - self.grid_actions).reshape(len(actions), -1).max(1) < self.action_tolerance
+
+    def balanced_agreement(self, actions: np.ndarray) -> float:
+        """Agreement averaged over π's own actions on the grid (each action's states weigh alike), so
+        that a nearly constant policy cannot score high by agreeing with π's most common action;
+        continuous actions are grouped by the quartiles of π's first entry."""
+        classes = self.grid_classes
+        hits = self.matches(actions)
+        return float(np.mean([hits[classes == c].mean() for c in np.unique(classes)]))
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalised(translated) - self.normalised(torch.as_tensor(truth))
@@ -165,7 +187,11 @@ class Evaluator:
         """Old observations in the translator's normalised old units."""
         return (obs - self.centre) / self.half_range
 
-    def recovered(self, metrics: dict[str, float], tolerance: float, threshold: float) -> bool:
-        """Within ``tolerance`` of the source return and agreeing on ≥ ``threshold`` of the grid."""
+    def recovered(
+        self, metrics: dict[str, float], tolerance: float, threshold: float, balanced: float = 0.0
+    ) -> bool:
+        """Within ``tolerance`` of the source return, agreeing on ≥ ``threshold`` of the grid and on
+        ≥ ``balanced`` of it averaged over π's actions."""
         floor = self.source_return - tolerance * abs(self.source_return)
-        return metrics["eval/return"] >= floor and metrics["eval/agreement"] >= threshold
+        agrees = metrics["eval/agreement"] >= threshold and metrics["eval/balanced_agreement"] >= balanced
+        return metrics["eval/return"] >= floor and agrees

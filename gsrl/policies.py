@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Callable
-from functools import partial
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from gsrl.cache import cached_artifact, preserved_rngs
+from gsrl.cache import preserved_rngs
 from gsrl.errors import ConfigError
 
 
@@ -152,53 +151,6 @@ def quiet_logger():
     from stable_baselines3.common.logger import Logger
 
     return Logger(folder=None, output_formats=[])
-
-
-def labelled_progress_bar(label: str) -> Any:
-    """SB3's progress bar with a label saying what trains (its own bar has none)."""
-    from stable_baselines3.common.callbacks import ProgressBarCallback
-
-    class Labelled(ProgressBarCallback):
-        def _on_training_start(self) -> None:
-            super()._on_training_start()
-            self.pbar.set_description(label)
-
-    return Labelled()
-
-
-def train_sb3(env_id: str, algo: str, seed: int, timesteps: int, hyperparams: dict[str, Any], path: Path):
-    """Train an SB3 model on the *original* encoding (rl-baselines3-zoo hyperparameters)."""
-    env = gym.make(env_id)
-    env.reset(seed=seed)
-    params = dict(hyperparams)
-    params["policy_kwargs"] = dict(params.get("policy_kwargs") or {})
-    model = sb3_algorithm(algo)("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
-    model.set_logger(quiet_logger())
-    model.learn(
-        total_timesteps=timesteps, callback=labelled_progress_bar(f"source policy: {algo} on {env_id}")
-    )
-    model.save(path)
-    env.close()
-
-
-def trained_sb3(
-    env_id: str, seed: int, timesteps: int, hyperparams: dict[str, Any], cache_dir: str, algo: str = "DQN"
-) -> SB3Policy:
-    """The cached source policy for this exact configuration, trained on first use."""
-    key = {"env_id": env_id, "seed": seed, "timesteps": timesteps, "hyperparams": hyperparams}
-    if algo != "DQN":  # DQN's keys predate the other algorithms: their cached policies stay valid
-        key["algo"] = algo
-    path = cached_artifact(
-        cache_dir,
-        "policy",
-        key,
-        "model.zip",
-        lambda out: train_sb3(env_id, algo, seed, timesteps, hyperparams, out),
-    )
-    return SB3Policy(path, algo, env_id=env_id)
-
-
-trained_dqn = partial(trained_sb3, algo="DQN")  # policy=dqn
 
 
 def random_action(space: gym.spaces.Space, rng: np.random.Generator) -> int | np.ndarray:

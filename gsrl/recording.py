@@ -66,7 +66,7 @@ class Recording:
             **metrics,
             "time/adaptation_s": time.perf_counter() - self.adapt_started,
         }
-        row["eval/recovered"] = self.recovered(row, self.criterion.agreement_threshold)
+        row["eval/recovered"] = self.recovered(row, True)
         self._note_recovery(row, steps, runner.episodes)
         self.returns.append(row["eval/return"])
         self.metrics.log(row)
@@ -81,12 +81,16 @@ class Recording:
         self.last = row
         return row
 
-    def recovered(self, row: dict[str, Any], threshold: float) -> bool:
-        return self.evaluator.recovered(row, self.criterion.return_tolerance, threshold)
+    def recovered(self, row: dict[str, Any], agreement: bool) -> bool:
+        """The recovery criterion (``eval.*``), or with ``agreement`` false its return part alone."""
+        c = self.criterion
+        if not agreement:
+            return self.evaluator.recovered(row, c.return_tolerance, 0.0)
+        return self.evaluator.recovered(row, c.return_tolerance, c.agreement_threshold, c.balanced_threshold)
 
     def _note_recovery(self, row: dict[str, Any], steps: int, episodes: int) -> None:
         """The first steps at which the criterion (and the return criterion alone) held."""
-        if self.summary["steps_to_return"] is None and self.recovered(row, 0.0):
+        if self.summary["steps_to_return"] is None and self.recovered(row, False):
             self.summary["steps_to_return"] = steps
         if row["eval/recovered"] and self.summary["steps_to_recovery"] is None:
             self.summary["steps_to_recovery"] = steps
@@ -124,6 +128,7 @@ class Recording:
             status=status,
             final_return=last.get("eval/return"),
             final_agreement=last.get("eval/agreement"),
+            final_balanced_agreement=last.get("eval/balanced_agreement"),
             final_gt_error=last.get("translator/gt_error"),
             recovered_at_end=bool(last.get("eval/recovered", False)),
             auc_return=float(np.mean(returns)) if returns else None,

@@ -38,7 +38,7 @@ def test_pendulum_brings_its_own_source_policy(compose_cfg):
     """env=pendulum selects policy=sac (continuous torque: no DQN); a policy on the command line wins."""
     assert compose_cfg("env=pendulum").policy.algo == "SAC"
     assert compose_cfg("env=pendulum", "policy=heuristic").policy._target_ == "gsrl.policies.heuristic"
-    assert compose_cfg().policy._target_ == "gsrl.policies.trained_dqn"
+    assert compose_cfg().policy._target_ == "gsrl.source.trained_dqn"
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_heuristic_and_sb3_policies_instantiate(compose_cfg, sb3_zip):
 def test_dqn_policy_node_targets_the_cached_trainer(compose_cfg):
     """policy=dqn points at the cached DQN trainer with the cache dir (not instantiated: trains)."""
     cfg = compose_cfg("policy=dqn")
-    assert cfg.policy._target_ == "gsrl.policies.trained_dqn"
+    assert cfg.policy._target_ == "gsrl.source.trained_dqn"
     assert cfg.policy.cache_dir == cfg.cache_dir and cfg.policy.env_id == cfg.env.id
 
 

@@ -101,10 +101,34 @@ def test_episode_returns_match_a_manual_rollout():
     assert eps.returns[0] == total and eps.lengths[0] == -total
 
 
-def test_recovered_needs_both_return_and_agreement(evaluator):
-    """Recovery is return within tolerance of the source AND agreement above the threshold."""
+def test_recovered_needs_return_agreement_and_balanced_agreement(evaluator):
+    """Recovery is return within tolerance of the source AND agreement above its threshold AND the
+    agreement averaged over π's actions above its own."""
     src = evaluator.source_return
-    ok = {"eval/return": src * 1.04, "eval/agreement": 0.96}
-    assert evaluator.recovered(ok, 0.05, 0.95)
-    assert not evaluator.recovered({**ok, "eval/return": src * 1.06}, 0.05, 0.95)
-    assert not evaluator.recovered({**ok, "eval/agreement": 0.94}, 0.05, 0.95)
+    ok = {"eval/return": src * 1.04, "eval/agreement": 0.96, "eval/balanced_agreement": 0.91}
+    assert evaluator.recovered(ok, 0.05, 0.95, 0.9)
+    assert not evaluator.recovered({**ok, "eval/return": src * 1.06}, 0.05, 0.95, 0.9)
+    assert not evaluator.recovered({**ok, "eval/agreement": 0.94}, 0.05, 0.95, 0.9)
+    assert not evaluator.recovered({**ok, "eval/balanced_agreement": 0.89}, 0.05, 0.95, 0.9)
+
+
+def test_a_constant_actor_cannot_score_high_balanced_agreement(evaluator):
+    """Always π's most common action on the grid: agreement is that action's share, but the balanced
+    agreement is 1 / (number of π's actions) — and an exact translator scores 1 on both."""
+    counts = np.bincount(evaluator.grid_actions)
+    common = int(np.argmax(counts))
+    constant = np.full(len(evaluator.grid_actions), common)
+    assert evaluator.agreement(constant) == pytest.approx(counts.max() / counts.sum())
+    assert evaluator.balanced_agreement(constant) == pytest.approx(1 / np.count_nonzero(counts))
+    exact = evaluator.grid_actor_actions(evaluator.translated_actor(exact_inverse))
+    assert evaluator.balanced_agreement(exact) == evaluator.agreement(exact) == 1.0
+
+
+def test_continuous_actions_are_balanced_by_quartiles_of_the_source_action():
+    """Pendulum's torques: four classes by π's torque quartiles (saturated torques share one)."""
+    from gsrl.evaluation import action_classes
+
+    torques = np.concatenate([np.full(50, -2.0), np.linspace(-1, 1, 100), np.full(50, 2.0)])[:, None]
+    classes = action_classes(torques)
+    assert classes.min() == 0 and len(np.unique(classes)) >= 3
+    assert len(np.unique(classes[:50])) == 1 and len(np.unique(classes[-50:])) == 1

@@ -40,6 +40,7 @@ def summary(steps, back, end, ret, agreement, wall, speed) -> dict:
         "recovered_at_end": end,
         "final_return": ret,
         "final_agreement": agreement,
+        "final_balanced_agreement": agreement - 0.1,
         "source_return": -121.0,
         "wall_s": wall,
         "env_steps_per_s": speed,
@@ -77,7 +78,7 @@ def test_no_finished_seed_gives_no_figure_and_never():
     stats = aggregate([None, {"status": "failed", "error": "boom"}])
     assert stats["final_return"] is None and stats["steps_to_recovery_quartiles"] is None
     [row] = cells(markdown_table({"broken": stats}))
-    assert row == ["`broken`", "2 (2 failed)", "0/2", "never", "never", "n/a", "n/a", "n/a"]
+    assert row == ["`broken`", "2 (2 failed)", "0/2", "never", "never", "n/a", "n/a", "n/a", "n/a"]
 
 
 def test_table_cells_say_over_how_many_seeds():
@@ -94,6 +95,7 @@ def test_table_cells_say_over_how_many_seeds():
         "750 (625–875), 2 seeds",
         "-150.0 ± 35.6",
         "0.813 ± 0.222",
+        "0.713 ± 0.222",
         "20.0 ± 8.2",
         "-121.0 ± 0.0",
         "100 ± 41",
@@ -111,6 +113,7 @@ def test_one_seed_is_a_value_not_a_spread():
         "500, 1 seed",
         "-120.0",
         "0.980",
+        "0.880",
         "10.0",
         "-121.0",
         "100",
@@ -140,7 +143,7 @@ def config(forward_model: str, policy: dict | None = None) -> dict:
     """The parts of a resolved config a figure's title reads."""
     return {
         "env": {"id": "MountainCar-v0"},
-        "policy": policy or {"_target_": "gsrl.policies.trained_dqn"},
+        "policy": policy or {"_target_": "gsrl.source.trained_dqn"},
         "forward_model": {"_target_": f"gsrl.dynamics.{forward_model}"},
         "perturbation": {"_target_": "gsrl.perturbations.Linear"},
         "eval": {"agreement_threshold": 0.95},
@@ -158,7 +161,7 @@ def test_figure_title_says_mixed_for_what_the_configurations_differ_in():
     assert figure_title([learned, oracle]) == (
         "env MountainCar-v0 · policy trained_dqn · forward model mixed · perturbation Linear"
     )
-    sb3 = {"_target_": "gsrl.policies.trained_sb3", "algo": "SAC"}
+    sb3 = {"_target_": "gsrl.source.trained_sb3", "algo": "SAC"}
     sac = Job(Path("/s/2"), [], {"config": config("oracle", sb3)})
     assert "policy SAC ·" in figure_title([sac])
 

@@ -119,11 +119,11 @@ def test_slurm_launcher_preset_keeps_the_plugin_schema():
 PRESETS = {
     "paper_fig6a": (
         {"method": "gsrl,retrain", "seed": "range(10)"},
-        {"lookahead": 10, "forward_model": "gsrl.dynamics.learned", "policy": "gsrl.policies.trained_dqn"},
+        {"lookahead": 10, "forward_model": "gsrl.dynamics.learned", "policy": "gsrl.source.trained_dqn"},
     ),
     "paper_fig6c": (
         {"lookahead": "1,3,6,10", "seed": "range(10)"},
-        {"forward_model": "gsrl.dynamics.oracle", "policy": "gsrl.policies.trained_dqn"},
+        {"forward_model": "gsrl.dynamics.oracle", "policy": "gsrl.source.trained_dqn"},
     ),
     "paper_fig7": ({}, {"lookahead": 10, "steps": 40000, "forward_model": "gsrl.dynamics.learned"}),
 }

@@ -1,8 +1,10 @@
 # SB3 DQN trained on the original encoding with rl-baselines3-zoo's hyperparameters for env.id
 # (conf/env/<env>.yaml, key `dqn`), cached under ${cache_dir}/policy/<hash of this node>/model.zip.
-_target_: gsrl.policies.trained_dqn
+_target_: gsrl.source.trained_dqn
 env_id: ${env.id}
 cache_dir: ${cache_dir}
 seed: 0              # the pre-change policy is fixed across adaptation seeds (override: policy.seed=${seed})
 timesteps: ${env.dqn.timesteps}
 hyperparams: ${env.dqn.hyperparams}
+min_return: ${env.competent_return}   # below it: retrain with the next seed (null: no check)
+attempts: 3          # seeds tried (seed, seed + 1, …) before the run stops with one line

@@ -1,0 +1,47 @@
+"""Source policies the framework trains: checked against a competent return before they are cached."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gsrl.errors import ConfigError
+from gsrl.source import CHECK_FILE, trained_sb3
+
+TINY = {"learning_starts": 50, "buffer_size": 500, "batch_size": 16, "train_freq": 4, "gradient_steps": 1}
+
+
+def train(cache, **kwargs):
+    """A DQN on CartPole for 300 env steps: far from balancing (its return is ~10-60, not 475)."""
+    return trained_sb3("CartPole-v1", 0, 300, TINY, str(cache), algo="DQN", **kwargs)
+
+
+def test_a_policy_below_the_competent_return_is_retrained_then_refused_and_never_cached(tmp_path):
+    """Every seed tried is named with its return in one line, and the cache holds no policy."""
+    with pytest.raises(ConfigError) as info:
+        train(tmp_path, min_return=475.0, attempts=2)
+    message = str(info.value)
+    assert message.startswith("policy.min_return=475.0 is not reached by DQN on CartPole-v1 (seed 0: ")
+    assert "seed 1: " in message and "\n" not in message and "policy.timesteps" in message
+    assert not list((tmp_path / "policy").glob("*/model.zip"))
+
+
+def test_a_competent_policy_is_cached_with_its_check(tmp_path):
+    """The cached policy's check says which seed trained it and the return it reached."""
+    train(tmp_path, min_return=0.0)
+    (record,) = [json.loads(p.read_text()) for p in (tmp_path / "policy").glob(f"*/{CHECK_FILE}")]
+    assert record["seed"] == 0 and record["return"] >= 0.0 and record["min_return"] == 0.0
+    train(tmp_path, min_return=0.0)  # from the cache: no new entry
+    assert len(list((tmp_path / "policy").glob("*/model.zip"))) == 1
+
+
+def test_a_cached_policy_is_checked_against_a_stricter_min_return_before_use(tmp_path):
+    """An entry cached under a lower bar (or before checks existed) is checked again when used."""
+    train(tmp_path, min_return=None)  # no bar: cached, its return recorded all the same
+    with pytest.raises(ConfigError, match=r"policy\.min_return=475\.0 is not reached"):
+        train(tmp_path, min_return=475.0)
+    for record in (tmp_path / "policy").glob(f"*/{CHECK_FILE}"):
+        record.unlink()  # an entry cached before checks existed: evaluated now
+    with pytest.raises(ConfigError, match=r"policy\.min_return=475\.0 is not reached"):
+        train(tmp_path, min_return=475.0)
