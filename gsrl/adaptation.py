@@ -34,6 +34,7 @@ from gsrl.consistency import (
 from gsrl.dynamics import ForwardModel, collect_transitions, forward_model_errors
 from gsrl.envs import make_env
 from gsrl.evaluation import Actor, Evaluator
+from gsrl.identifiability import identifiability
 from gsrl.optim import FusedAdam
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.population import Population
@@ -254,8 +255,9 @@ class GSRLRun(TranslatorRun):
         )
 
     def diagnostics(self) -> dict[str, Any]:
-        """The forward model's 1- and λ-step errors on fresh transitions of the source policy, and
-        what the ``auto`` settings resolved to (they follow f and the CPU, not the config alone)."""
+        """The forward model's 1- and λ-step errors on fresh transitions of the source policy, which
+        channels it pins down (gsrl.identifiability), and what the ``auto`` settings resolved to
+        (they follow f and the CPU, not the config alone)."""
         cfg = self.cfg
         validation = collect_transitions(
             cfg.env.id,
@@ -266,8 +268,12 @@ class GSRLRun(TranslatorRun):
             cfg.env.full_state_init,
         )
         half_range = self.translator.half_range.numpy()
+        names, tolerance = self.spec.obs_names, cfg.eval.action_tolerance
         return {
             **forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range),
+            **identifiability(
+                self.forward_model, self.policy, validation, cfg.lookahead, half_range, names, tolerance
+            ),
             **self.resolved,
         }
 

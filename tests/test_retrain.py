@@ -13,7 +13,7 @@ from gsrl.errors import ConfigError
 from gsrl.pipeline import build_logger, run
 
 RETRAIN = [*FAST, "method=retrain", "method.hyperparams.learning_starts=100"]
-GSRL_ONLY = ("translator/", "loss/", "population/", "forward_model/", "adaptation/")  # a translator's keys
+GSRL_ONLY = ("translator/", "loss/", "population/", "forward_model/", "adaptation/", "identifiability/")
 
 
 def shared(keys) -> set[str]:

@@ -1,0 +1,96 @@
+"""Which old channels the dynamics pin down: measured before the change, from f and old data alone.
+
+GSRL learns μ only through f: if the dynamics carry a shift of channel i along unchanged,
+f^k(o + δ·e_i) = f^k(o) + δ·e_i for every k ≤ λ, then μ and μ + δ·e_i are equally consistent and
+no amount of adaptation can tell them apart. CartPole's cart position is such a channel (nothing
+in its dynamics depends on where the cart is). Whether that matters depends on π: if π's actions
+change under the same shift, the translated policy can disagree with π wherever that offset lands.
+Both figures use only f, π and transitions from before the change (no reward, no ground truth of
+the new encoding), so a run can say in its summary where it cannot work, and why.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import torch
+
+from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
+from gsrl.policies import Policy
+
+log = logging.getLogger(__name__)
+SHIFT = 0.1  # the probing shift, in half-ranges of the channel
+AMBIGUOUS = 0.01  # an offset residual below this: the dynamics carry the shift along unchanged
+
+
+@torch.no_grad()
+def offset_residuals(
+    f: ForwardModel, start: torch.Tensor, actions: torch.Tensor, half_range: torch.Tensor
+) -> np.ndarray:
+    """Per old channel i, how far f's λ-step rollout from o + δ·e_i departs from the rollout from o
+    shifted by δ·e_i (RMS over steps and starts, normalised old units, per unit of δ): 0 when the
+    dynamics are blind to the channel's offset."""
+    base = rollout(f, start, actions)
+    residuals = []
+    for i in range(start.shape[1]):
+        shift = torch.zeros_like(half_range)
+        shift[i] = SHIFT * half_range[i]
+        moved = rollout(f, start + shift, actions)
+        residuals.append(float(((moved - (base + shift)) / half_range).pow(2).mean().sqrt()) / SHIFT)
+    return np.array(residuals)
+
+
+@torch.no_grad()
+def policy_sensitivity(
+    policy: Policy, obs: torch.Tensor, half_range: torch.Tensor, tolerance: float
+) -> np.ndarray:
+    """Per old channel i, the fraction of old observations whose action π changes when channel i moves
+    by the probing shift (continuous actions: by more than ``tolerance`` in an entry)."""
+    actions = policy.act(obs)
+    changed = []
+    for i in range(obs.shape[1]):
+        shift = torch.zeros_like(half_range)
+        shift[i] = SHIFT * half_range[i]
+        moved = policy.act(obs + shift)
+        if policy.n_actions:
+            differs = moved != actions
+        else:
+            differs = (moved - actions).abs().reshape(len(obs), -1).amax(1) >= tolerance
+        changed.append(float(differs.float().mean()))
+    return np.array(changed)
+
+
+def identifiability(
+    f: ForwardModel,
+    policy: Policy,
+    data: Transitions,
+    lookahead: int,
+    half_range: np.ndarray,
+    names: tuple[str, ...],
+    tolerance: float,
+) -> dict[str, Any]:
+    """Summary entries: each channel's offset residual and π's sensitivity to it, the channels the
+    dynamics cannot pin down, and those of them π depends on (where recovery can fail)."""
+    start, actions, _ = lookahead_windows(data, lookahead)
+    scale = torch.as_tensor(half_range, dtype=torch.float32)
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    residuals = offset_residuals(
+        f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions), scale
+    )
+    sensitivity = policy_sensitivity(policy, obs, scale, tolerance)
+    ambiguous = [n for n, r in zip(names, residuals) if r < AMBIGUOUS]
+    at_risk = [n for n, r, s in zip(names, residuals, sensitivity) if r < AMBIGUOUS and s > 0]
+    if at_risk:
+        log.warning(
+            "identifiability: the dynamics carry a shift of %s along unchanged, so no translator can pin "
+            "its offset down, and π's actions depend on it: recovery can fail there",
+            ", ".join(at_risk),
+        )
+    return {
+        **{f"identifiability/offset_residual_{n}": float(r) for n, r in zip(names, residuals)},
+        **{f"identifiability/policy_sensitivity_{n}": float(s) for n, s in zip(names, sensitivity)},
+        "identifiability/ambiguous_channels": ambiguous,
+        "identifiability/at_risk_channels": at_risk,
+    }

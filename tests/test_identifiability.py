@@ -1,0 +1,60 @@
+"""Identifiability from f and old data alone: which channels the dynamics cannot pin down."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from gsrl.dynamics import ORACLES, collect_transitions
+from gsrl.identifiability import AMBIGUOUS, identifiability
+from gsrl.policies import heuristic
+from gsrl.specs import env_spec
+
+
+class ReadsCartPosition:
+    """A CartPole policy that also steers by the cart's position: it depends on the blind channel."""
+
+    n_actions = 2
+
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs[..., 2] + 0.5 * obs[..., 3] + 0.2 * obs[..., 0] > 0).long()
+
+
+def measure(env_id: str, policy) -> dict:
+    spec = env_spec(env_id)
+    data = collect_transitions(env_id, heuristic(env_id), 1500, 0.3, 1, True)
+    half_range = (spec.obs_high - spec.obs_low) / 2
+    return identifiability(ORACLES[env_id](), policy, data, 10, half_range, spec.obs_names, 0.2)
+
+
+def test_cartpole_dynamics_cannot_pin_down_the_carts_offset():
+    """Nothing in CartPole's dynamics depends on where the cart is: a shift of x is carried along
+    exactly, while every other channel changes what follows."""
+    found = measure("CartPole-v1", heuristic("CartPole-v1"))
+    assert found["identifiability/offset_residual_x"] < 1e-5
+    for name in ("x_dot", "theta", "theta_dot"):
+        assert found[f"identifiability/offset_residual_{name}"] > AMBIGUOUS
+    assert found["identifiability/ambiguous_channels"] == ["x"]
+    assert found["identifiability/policy_sensitivity_x"] == 0.0  # the heuristic ignores the cart
+    assert found["identifiability/at_risk_channels"] == []
+
+
+def test_a_policy_that_reads_the_blind_channel_is_flagged_and_logged(caplog):
+    """π steering by x: the summary names x as a channel where recovery can fail, and the log says why."""
+    with caplog.at_level(logging.WARNING, logger="gsrl.identifiability"):
+        found = measure("CartPole-v1", ReadsCartPosition())
+    assert found["identifiability/policy_sensitivity_x"] > 0
+    assert found["identifiability/at_risk_channels"] == ["x"]
+    assert "x" in caplog.text and "recovery can fail" in caplog.text
+
+
+@pytest.mark.parametrize("env_id", ["MountainCar-v0", "Acrobot-v1", "Pendulum-v1"])
+def test_every_channel_of_the_other_envs_is_pinned_down(env_id):
+    """Gravity depends on the angles and positions, velocities move them: no channel is blind."""
+    found = measure(env_id, heuristic(env_id))
+    assert found["identifiability/ambiguous_channels"] == []
+    residuals = [v for k, v in found.items() if k.startswith("identifiability/offset_residual_")]
+    assert len(residuals) == len(env_spec(env_id).obs_names) and np.min(residuals) > AMBIGUOUS
