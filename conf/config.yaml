@@ -21,6 +21,7 @@ threads: 1         # torch threads per job (1 is fastest for these small nets, a
 cache_dir: ${oc.env:GSRL_CACHE_DIR,"~/.cache/gsrl"}   # trained source policies and forward models
 checkpoint_every: 2000   # env steps between checkpoints in the output dir (0: none); method=gsrl only
 resume: false      # true: continue the interrupted job in hydra.run.dir from its checkpoint
+stop: budget       # budget: all `steps` | declared: stop at the first evaluation the label-free declaration holds
 
 eval:
   episodes: 10            # fixed-seed episodes on the eval env (original initialisation, greedy)

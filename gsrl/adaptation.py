@@ -21,6 +21,7 @@ from omegaconf import DictConfig
 
 from gsrl.cache import policy_key
 from gsrl.checkpoint import env_state, load_env_state
+from gsrl.confidence import Confidence, forward_model_floor
 from gsrl.config import build
 from gsrl.consistency import (
     Loss,
@@ -224,6 +225,7 @@ class GSRLRun(TranslatorRun):
 
     label = "adaptation"  # progress bar
     resumable = True
+    declares = True  # has a label-free confidence: stop=declared works
 
     def __init__(self, cfg: DictConfig, spec: EnvSpec, policy: Policy, perturbation: Any, name: str = "gsrl"):
         self.name, self.cfg, self.spec, self.policy = name, cfg, spec, policy
@@ -256,8 +258,8 @@ class GSRLRun(TranslatorRun):
 
     def diagnostics(self) -> dict[str, Any]:
         """The forward model's 1- and λ-step errors on fresh transitions of the source policy, which
-        channels it pins down (gsrl.identifiability), and what the ``auto`` settings resolved to
-        (they follow f and the CPU, not the config alone)."""
+        channels it pins down (gsrl.identifiability), what the ``auto`` settings resolved to (they
+        follow f and the CPU, not the config alone); and the label-free confidence's floor."""
         cfg = self.cfg
         validation = collect_transitions(
             cfg.env.id,
@@ -269,12 +271,29 @@ class GSRLRun(TranslatorRun):
         )
         half_range = self.translator.half_range.numpy()
         names, tolerance = self.spec.obs_names, cfg.eval.action_tolerance
+        identified = identifiability(
+            self.forward_model, self.policy, validation, cfg.lookahead, half_range, names, tolerance
+        )
+        floor = forward_model_floor(self.forward_model, validation, cfg.lookahead, half_range)
+        self.confidence = Confidence(floor, identified["identifiability/at_risk_channels"], names, tolerance)
         return {
             **forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range),
-            **identifiability(
-                self.forward_model, self.policy, validation, cfg.lookahead, half_range, names, tolerance
-            ),
+            **identified,
+            "label_free/floor": floor,
             **self.resolved,
+        }
+
+    def label_free(self, steps: int) -> dict[str, Any]:
+        """This evaluation's label-free confidence, declaration and alarm (gsrl.confidence)."""
+        return self.confidence.assess(self.agent, steps)
+
+    def declaration(self) -> dict[str, Any]:
+        """The summary's label-free outcome: declared at the end, since when, what the alarm says."""
+        c = self.confidence
+        return {
+            "declared_recovered": c.declared_at is not None,
+            "declared_at": c.declared_at,
+            "ambiguity": c.alarm,
         }
 
     def evaluate(self, evaluator: Evaluator) -> tuple[dict[str, Any], Actor]:
@@ -289,12 +308,18 @@ class GSRLRun(TranslatorRun):
         return metrics, evaluator.translated_actor(translate)
 
     def state_dict(self) -> dict[str, Any]:
-        """The loop and its training env: what a checkpoint needs to continue this run exactly."""
-        return {"agent": self.agent.state_dict(), "env": env_state(self.agent.env, self.spec)}
+        """The loop, its training env and the confidence's history: what a checkpoint needs to
+        continue this run exactly."""
+        return {
+            "agent": self.agent.state_dict(),
+            "env": env_state(self.agent.env, self.spec),
+            "confidence": self.confidence.state_dict(),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])
         load_env_state(self.agent.env, self.spec, state["env"])
+        self.confidence.load_state_dict(state["confidence"])
 
     def save(self, path: Path) -> None:
         """The translator as π reads it: μ's acting copy in place of the online weights."""

@@ -47,6 +47,7 @@ class GSRLConfig:
     cache_dir: str = "~/.cache/gsrl"
     checkpoint_every: int = 2_000
     resume: bool = False
+    stop: str = "budget"  # budget: run all `steps` | declared: stop once the label-free declaration holds
     eval: EvalConfig = field(default_factory=EvalConfig)
     env: Any = None
     perturbation: Any = None
@@ -156,6 +157,9 @@ def validate_eval(ev: DictConfig, steps: int) -> None:
     _require(tolerance_ok, "eval.action_tolerance", ev.action_tolerance, "must be a number > 0")
 
 
+STOPS = ("budget", "declared")
+
+
 def validate_method(cfg: DictConfig) -> None:
     """The method's runner exists, can resume if asked, and has what it reads from the env's config."""
     target = cfg.method.get("_target_")
@@ -164,6 +168,13 @@ def validate_method(cfg: DictConfig) -> None:
     except Exception:  # hydra wraps the import error of a wrong dotted path
         raise ConfigError(f"method._target_={target!r} is not importable; expected a runner class") from None
     name = cfg.method.get("name", target)
+    stop = cfg.get("stop", "budget")
+    _require(stop in STOPS, "stop", stop, f"allowed: {', '.join(STOPS)}")
+    if stop == "declared" and not runner.declares:
+        raise ConfigError(
+            f"stop=declared is invalid with method={name}: allowed: a method with a label-free declaration "
+            "(gsrl)"
+        )
     if cfg.resume and not runner.resumable:
         raise ConfigError(f"resume=true is not supported with method={name} (no checkpoints); drop resume")
     if "hyperparams" in cfg.method and cfg.env.get("dqn") is None:

@@ -23,6 +23,7 @@ from gsrl.policies import Policy
 log = logging.getLogger(__name__)
 SHIFT = 0.1  # the probing shift, in half-ranges of the channel
 AMBIGUOUS = 0.01  # an offset residual below this: the dynamics carry the shift along unchanged
+AT_RISK = 0.01  # π's actions change on more than this fraction of states under the shift
 
 
 @torch.no_grad()
@@ -81,7 +82,7 @@ def identifiability(
     )
     sensitivity = policy_sensitivity(policy, obs, scale, tolerance)
     ambiguous = [n for n, r in zip(names, residuals) if r < AMBIGUOUS]
-    at_risk = [n for n, r, s in zip(names, residuals, sensitivity) if r < AMBIGUOUS and s > 0]
+    at_risk = [n for n, r, s in zip(names, residuals, sensitivity) if r < AMBIGUOUS and s > AT_RISK]
     if at_risk:
         log.warning(
             "identifiability: the dynamics carry a shift of %s along unchanged, so no translator can pin "

@@ -28,7 +28,7 @@ from gsrl.envs import make_env
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, epsilon_greedy
-from gsrl.runner import TranslatorRun
+from gsrl.runner import TranslatorRun, Undeclared
 from gsrl.settings import AdaptationSettings, settings_from
 from gsrl.specs import EnvSpec
 from gsrl.translator import Translator, translator_for
@@ -195,7 +195,7 @@ class InverseDynamicsAdaptation:
         }
 
 
-class InverseDynamicsRun(TranslatorRun):
+class InverseDynamicsRun(Undeclared, TranslatorRun):
     """``method=inverse_dynamics`` as the pipeline drives it, with GSRL's metric and summary names."""
 
     label = "inverse dynamics"  # progress bar

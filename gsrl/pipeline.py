@@ -159,14 +159,17 @@ def train(
     bar = tqdm(total=cfg.steps, initial=runner.env_steps, desc=runner.label, unit="step", mininterval=1.0)
     with bar:
 
-        def after_step() -> None:
+        def after_step() -> bool:
             bar.update(1)
             steps = runner.env_steps
             if recording.due(steps):
                 last = recording.evaluate(runner, logger)
                 bar.set_postfix(ret=f"{last['eval/return']:.0f}", agree=f"{last['eval/agreement']:.2f}")
+                if recording.stops():
+                    return True
             if checkpoint_every and steps % checkpoint_every == 0 and steps < cfg.steps:
                 recording.save_checkpoint(runner, resolved, logger.run_id, time.perf_counter() - started)
+            return False
 
         runner.train(cfg.steps, after_step)
 

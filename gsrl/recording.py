@@ -35,7 +35,7 @@ class Recording:
 
     def __init__(self, cfg: DictConfig, out: Path, spec: EnvSpec, evaluator: Evaluator, diagnostics: dict):
         self.out, self.spec, self.evaluator = out, spec, evaluator
-        self.steps, self.eval_every, self.criterion = cfg.steps, cfg.eval_every, cfg.eval
+        self.steps, self.eval_every, self.criterion, self.stop = cfg.steps, cfg.eval_every, cfg.eval, cfg.stop
         self.map_steps = checkpoint_steps(
             cfg.steps, cfg.eval_every, cfg.eval.policy_maps, cfg.eval.get("map_steps")
         )
@@ -52,6 +52,10 @@ class Recording:
         }
         self.adapt_started = time.perf_counter()  # the wall-time column counts from here
 
+    def stops(self) -> bool:
+        """``stop=declared``: the last evaluation declared the run recovered (label-free), so stop."""
+        return self.stop == "declared" and bool(self.last.get("label_free/declared"))
+
     def due(self, steps: int) -> bool:
         """Whether this env step has an evaluation: every ``eval_every``, the last, the map steps."""
         return steps % self.eval_every == 0 or steps == self.steps or steps in self.map_steps
@@ -64,6 +68,7 @@ class Recording:
             "env_steps": steps,
             "episodes": runner.episodes,
             **metrics,
+            **runner.label_free(steps),
             "time/adaptation_s": time.perf_counter() - self.adapt_started,
         }
         row["eval/recovered"] = self.recovered(row, True)
@@ -131,6 +136,7 @@ class Recording:
             final_balanced_agreement=last.get("eval/balanced_agreement"),
             final_gt_error=last.get("translator/gt_error"),
             recovered_at_end=bool(last.get("eval/recovered", False)),
+            **runner.declaration(),
             auc_return=float(np.mean(returns)) if returns else None,
             objective=float(np.mean(returns)) if returns else None,
             env_steps=runner.env_steps,

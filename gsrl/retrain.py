@@ -21,10 +21,11 @@ from gsrl.envs import make_env
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, quiet_logger
+from gsrl.runner import Undeclared
 from gsrl.specs import EnvSpec
 
 
-class Retrain:
+class Retrain(Undeclared):
     """SB3 DQN ("MlpPolicy") on the perturbed training env, seeded, with the given hyperparameters."""
 
     label = "retrain"  # progress bar
@@ -73,7 +74,7 @@ class Retrain:
         """The shared return and agreement metrics of the current DQN, and the DQN as an actor."""
         return evaluator.evaluate_actor(self.act), self.act
 
-    def train(self, steps: int, after_step: Callable[[], None]) -> None:
+    def train(self, steps: int, after_step: Callable[[], bool]) -> None:
         """``steps`` env steps of DQN training, calling ``after_step`` after each one."""
         from stable_baselines3.common.callbacks import BaseCallback
 
@@ -83,8 +84,10 @@ class Retrain:
             def _on_step(self) -> bool:
                 owner.env_steps = self.num_timesteps
                 owner.episodes += int(np.sum(self.locals["dones"]))
-                after_step()
-                return self.num_timesteps < steps  # exactly `steps`: SB3 would finish its rollout
+                stop = after_step()
+                return (
+                    not stop and self.num_timesteps < steps
+                )  # exactly `steps`: SB3 would finish its rollout
 
         self.model.learn(total_timesteps=steps, callback=Hook())
 

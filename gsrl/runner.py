@@ -24,6 +24,7 @@ class Runner(Protocol):
     label: str  # progress bar
     artifact: tuple[str, str]  # the saved model's file name and its W&B artifact name
     resumable: bool  # has state_dict/load_state_dict: checkpoints and resume=true
+    declares: bool  # has a label-free confidence (label_free, declaration): stop=declared
 
     @property
     def env_steps(self) -> int: ...
@@ -39,8 +40,17 @@ class Runner(Protocol):
         """Metrics of the current model and the actor on o⁺ they were measured for."""
         ...
 
-    def train(self, steps: int, after_step: Callable[[], None]) -> None:
-        """Train until ``steps`` env steps, calling ``after_step`` after each one."""
+    def train(self, steps: int, after_step: Callable[[], bool]) -> None:
+        """Train until ``steps`` env steps, calling ``after_step`` after each one; stop early when it
+        returns True."""
+        ...
+
+    def label_free(self, steps: int) -> dict[str, Any]:
+        """The label-free confidence's metrics at this evaluation ({} for a runner that does not declare)."""
+        ...
+
+    def declaration(self) -> dict[str, Any]:
+        """The summary's label-free outcome (None values for a runner that does not declare)."""
         ...
 
     def save(self, path: Path) -> None: ...
@@ -61,10 +71,24 @@ class TranslatorRun:
     def episodes(self) -> int:
         return self.agent.episodes
 
-    def train(self, steps: int, after_step: Callable[[], None]) -> None:
+    def train(self, steps: int, after_step: Callable[[], bool]) -> None:
         while self.agent.env_steps < steps:
             self.agent.step()
-            after_step()
+            if after_step():
+                return
 
     def save(self, path: Path) -> None:
         torch.save(self.translator.state_dict(), path)
+
+
+class Undeclared:
+    """A runner without a label-free confidence: no declaration, and ``stop=declared`` is refused."""
+
+    declares = False
+
+    def label_free(self, steps: int) -> dict[str, Any]:
+        return {}
+
+    def declaration(self) -> dict[str, Any]:
+        """The same summary keys as a declaring runner's, empty: this method declared nothing."""
+        return {"declared_recovered": None, "declared_at": None, "ambiguity": None}

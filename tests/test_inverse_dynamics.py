@@ -63,11 +63,18 @@ def test_inverse_dynamics_run_learns_and_logs_like_gsrl(compose_cfg, tmp_path):
         output_dir=tmp_path / "g",
     )
     rows = read_metrics(tmp_path / "id" / "metrics.csv")
-    assert list(rows[0]) == list(read_metrics(tmp_path / "g" / "metrics.csv")[0])
+    gsrl_columns = list(read_metrics(tmp_path / "g" / "metrics.csv")[0])
+    assert list(rows[0]) == [
+        c for c in gsrl_columns if not c.startswith("label_free/")
+    ]  # GSRL's: no declaration
     assert float(rows[-1]["translator/gt_error_grid"]) < 0.5 * float(rows[0]["translator/gt_error_grid"])
     assert summary["status"] == "finished" and summary["env_steps"] == 1000
     # GSRL's own diagnostics: f's errors and what its auto settings resolved to
-    gsrl_keys = {k for k in gsrl if not k.startswith(("forward_model/", "adaptation/", "identifiability/"))}
+    gsrl_keys = {
+        k
+        for k in gsrl
+        if not k.startswith(("forward_model/", "adaptation/", "identifiability/", "label_free/"))
+    }
     assert set(summary) == gsrl_keys | {"inverse_model/accuracy"}
     assert summary["inverse_model/accuracy"] > 0.9
     on_disk = json.loads((tmp_path / "id" / "summary.json").read_text())

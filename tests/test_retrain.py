@@ -13,7 +13,15 @@ from gsrl.errors import ConfigError
 from gsrl.pipeline import build_logger, run
 
 RETRAIN = [*FAST, "method=retrain", "method.hyperparams.learning_starts=100"]
-GSRL_ONLY = ("translator/", "loss/", "population/", "forward_model/", "adaptation/", "identifiability/")
+GSRL_ONLY = (
+    "translator/",
+    "loss/",
+    "population/",
+    "forward_model/",
+    "adaptation/",
+    "identifiability/",
+    "label_free/",
+)
 
 
 def shared(keys) -> set[str]:

@@ -1,0 +1,177 @@
+"""Knowing when it worked without ground truth: a label-free confidence, a declaration, an alarm.
+
+Read only from what the loop may see — o⁺ (its window buffer), its own actions, f, π and data from
+before the change — at every evaluation:
+
+- **fit**: the acting member's consistency residual on probe pairs of the buffer, scale-free (RMS
+  of μ(o⁺_{s+k+1}) − f^{k+1}(μ(o⁺_s)) over the spread of μ's translations, so shrinking μ cannot
+  win it), against f's own residual on held-out old data in the same units (``floor``): a right μ
+  is as consistent as f allows, no more;
+- **margin**: the best residual among the *distinct* members (those that drive π to other actions on
+  the probe states, not merely other weights) over the acting one's: no rival explains the data
+  almost as well;
+- **stability**: the acting translation of fixed probe observations has barely moved since the
+  previous evaluation.
+
+``label_free/confidence`` is the weakest of the three terms, each in [0, 1]; ``label_free/declared``
+holds when all three are 1 and the **ambiguity alarm** is off: the alarm stands while a distinct
+member is nearly as consistent as the acting one (a symmetry the dynamics cannot break), or π reads
+a channel the dynamics do not pin down (gsrl.identifiability). The thresholds and how often a
+declaration was wrong against ground truth: benchmarks/README.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from gsrl.consistency import gather_targets, window_rollouts
+from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
+
+PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
+PROBE_SEED = 0x1AB
+FIT_SLACK, FIT_FLOOR = 3.0, 0.05  # fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR
+MARGIN_SURE = 3.0  # a distinct rival this many times less consistent: margin term 1
+ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
+DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this are distinct
+STABLE = 0.03  # the acting translation moved at most this (half-ranges) since the last evaluation
+
+
+def scale_free_rmse(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """RMS of ``residual`` (..., N, d) over N and d, each dimension divided by the spread of ``values``."""
+    spread = values.std(-2, keepdim=True).clamp_min(1e-6)
+    return (residual / spread).pow(2).mean((-2, -1)).sqrt()
+
+
+@torch.no_grad()
+def forward_model_floor(f: ForwardModel, data: Transitions, lookahead: int, half_range: np.ndarray) -> float:
+    """f's own scale-free λ-step residual from true old starts on held-out old data: how consistent a
+    perfect translator can look through this f (≈ 0 for the true dynamics)."""
+    start, actions, future = lookahead_windows(data, lookahead)
+    scale = torch.as_tensor(half_range, dtype=torch.float32)
+    pred = rollout(f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions)) / scale
+    truth = torch.as_tensor(future, dtype=torch.float32) / scale
+    d = truth.shape[-1]  # every step of every window as one sample
+    return float(scale_free_rmse((pred - truth).reshape(-1, d), truth.reshape(-1, d)))
+
+
+def ramp(value: float, zero: float, one: float) -> float:
+    """0 at ``zero``, 1 at ``one``, linear between (either direction), clipped."""
+    return float(np.clip((value - zero) / (one - zero), 0.0, 1.0))
+
+
+@dataclass
+class Confidence:
+    """The label-free signals of one run, evaluation after evaluation (state: the last probe actions
+    and the declaration's history, kept in checkpoints)."""
+
+    floor: float
+    at_risk_channels: list[str]
+    names: tuple[str, ...]
+    tolerance: float  # continuous actions count as the same within this (eval.action_tolerance)
+    previous: np.ndarray | None = None  # the acting translation of the stability probe, last evaluation
+    stability_probe: np.ndarray | None = None  # o⁺ of the first probe's starts, fixed for the run
+    declared_at: int | None = None
+    alarm: dict[str, Any] = field(default_factory=dict)
+
+    def assess(self, agent: Any, steps: int) -> dict[str, Any]:
+        """This evaluation's ``label_free/*`` metrics of the loop ``agent`` (a GSRL)."""
+        probe = self.probe(agent)
+        if probe is None:  # no window stored yet: nothing to judge
+            return {"label_free/confidence": 0.0, "label_free/declared": False, "label_free/alarm": False}
+        residuals, actions, translations = probe
+        acting = agent.selected
+        agree = (actions == actions[acting]).mean(1)  # (P,) each member vs the acting one
+        distinct = agree < DISTINCT
+        rival = int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
+        margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
+        drift = self.drift(agent, acting)
+        allowed = FIT_SLACK * self.floor + FIT_FLOOR
+        terms = {
+            "fit": ramp(residuals[acting], 2 * allowed, allowed),
+            "margin": 1.0 if rival is None else ramp(margin, 1.0, MARGIN_SURE),
+            "stability": ramp(drift, 2 * STABLE, STABLE),
+        }
+        alarm = bool(self.at_risk_channels) or (rival is not None and margin < ALARM_MARGIN)
+        self.alarm = self.describe_alarm(alarm, acting, rival, agree, translations) if alarm else {}
+        confidence = min(terms.values())
+        declared = confidence >= 1.0 and not alarm
+        self.declared_at = (self.declared_at or steps) if declared else None
+        return {
+            "label_free/confidence": confidence,
+            "label_free/declared": declared,
+            "label_free/alarm": alarm,
+            "label_free/residual": float(residuals[acting]),
+            "label_free/floor": self.floor,
+            "label_free/margin": margin if np.isfinite(margin) else None,
+            "label_free/drift": drift if np.isfinite(drift) else None,
+            **{f"label_free/{k}_term": v for k, v in terms.items()},
+        }
+
+    @torch.no_grad()
+    def drift(self, agent: Any, acting: int) -> float:
+        """How far the acting translation (as π reads it) moved since the previous evaluation, on o⁺
+        kept from the first probe: RMS in half-ranges of the old box (inf at the first evaluation)."""
+        if self.stability_probe is None:
+            idx = np.random.default_rng(PROBE_SEED).integers(0, agent.buffer.size, PROBE_WINDOWS)
+            self.stability_probe = agent.buffer.start[idx].copy()
+        obs = torch.from_numpy(self.stability_probe)
+        now = agent.translator.to_normalised(agent.translate(obs, acting)).numpy()
+        drift = np.inf if self.previous is None else float(np.sqrt(np.mean((now - self.previous) ** 2)))
+        self.previous = now
+        return drift
+
+    @torch.no_grad()
+    def probe(self, agent: Any) -> tuple[np.ndarray, np.ndarray, torch.Tensor] | None:
+        """On a fixed-seed draw of buffered windows: every member's scale-free residual (P,), π's
+        actions through each member on the windows' starts (P, W), and the translations (P, W, d)."""
+        buf, tr = agent.buffer, agent.translator
+        if buf.size == 0:
+            return None
+        rng = np.random.default_rng(PROBE_SEED)  # its own generator: the loop's draws are untouched
+        idx = rng.integers(0, buf.size, min(PROBE_WINDOWS, buf.size))
+        k = (rng.random((len(idx), 1)) * buf.length[idx, None]).astype(np.int64)
+        start = torch.from_numpy(buf.start[idx])
+        x0 = tr(start)  # (P, W, d) old units
+        target = gather_targets(tr, window_rollouts(agent.forward_model, x0, buf.actions[idx], k), k)
+        y = tr.encode(torch.from_numpy(buf.future[idx, k[:, 0]]))  # (P, W, d) normalised
+        residuals = scale_free_rmse(y - target, y).numpy()
+        actions = np.stack([self.action_codes(agent.policy, x0[m]) for m in range(tr.members)])
+        return residuals, actions, tr.to_normalised(x0)
+
+    def action_codes(self, policy: Any, obs: torch.Tensor) -> np.ndarray:
+        """π's actions as comparable codes: indices, or continuous actions' first entry in steps of
+        ``tolerance``."""
+        actions = policy.act(obs).numpy().reshape(len(obs), -1)[:, 0]
+        return actions if policy.n_actions else np.round(actions / self.tolerance)
+
+    def describe_alarm(
+        self, alarm: bool, acting: int, rival: int | None, agree: np.ndarray, translations: torch.Tensor
+    ) -> dict[str, Any]:
+        """What the alarm is about: the channels π reads that f cannot pin down, and the rival member
+        with the fraction of probe states where it drives π elsewhere and the channels it differs in most."""
+        out: dict[str, Any] = {"at_risk_channels": self.at_risk_channels}
+        if rival is not None:
+            gap = (translations[rival] - translations[acting]).pow(2).mean(0).sqrt().numpy()
+            order = np.argsort(-gap)
+            out |= {
+                "members": [acting, rival],
+                "disagree_on": float(1 - agree[rival]),
+                "channels": [self.names[i] for i in order if gap[i] > 0.05],
+            }
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "previous": self.previous,
+            "stability_probe": self.stability_probe,
+            "declared_at": self.declared_at,
+            "alarm": self.alarm,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.previous, self.stability_probe = state["previous"], state["stability_probe"]
+        self.declared_at, self.alarm = state["declared_at"], state["alarm"]

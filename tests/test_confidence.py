@@ -1,0 +1,94 @@
+"""The label-free confidence: it reads no ground truth, it declares, it stops a run, it raises alarms."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from test_adaptation import make_agent
+from test_pipeline import FAST
+
+from gsrl.confidence import Confidence
+from gsrl.errors import ConfigError
+from gsrl.pipeline import run
+
+# heuristic π + oracle, λ = 10, seed 0: recovered from 500 steps, declared from 1000 (2026-12-16)
+DECLARES = [*FAST, "steps=2500", "eval_every=250", "stop=declared"]
+
+
+def label_free_rows(out) -> list[dict]:
+    with (out / "metrics.csv").open() as fh:
+        return [{k: v for k, v in r.items() if k.startswith("label_free/")} for r in csv.DictReader(fh)]
+
+
+def test_label_free_signals_and_stopping_read_no_ground_truth(compose_cfg, tmp_path):
+    """The same run judged by another evaluation (other grid, episodes and seeds: other ground truth)
+    gives the same label_free/* values at every evaluation and stops at the same step."""
+    a = run(compose_cfg(*DECLARES), output_dir=tmp_path / "a")
+    b = run(
+        compose_cfg(*DECLARES, "eval.grid=15", "eval.episodes=2", "eval.seed=777"), output_dir=tmp_path / "b"
+    )
+    assert a["final_agreement"] != b["final_agreement"]  # the ground truth did differ
+    assert label_free_rows(tmp_path / "a") == label_free_rows(tmp_path / "b")
+    assert a["env_steps"] == b["env_steps"] and a["declared_at"] == b["declared_at"]
+
+
+def test_stop_declared_ends_the_run_at_the_first_declaring_evaluation(compose_cfg, tmp_path):
+    """stop=declared: the run stops at the evaluation whose declaration holds, with a full summary;
+    steps stays the upper bound."""
+    summary = run(compose_cfg(*DECLARES), output_dir=tmp_path / "out")
+    rows = label_free_rows(tmp_path / "out")
+    first = next(i for i, r in enumerate(rows) if r["label_free/declared"] == "True")
+    assert summary["env_steps"] == summary["declared_at"] == 250 * first < 2500
+    assert summary["declared_recovered"] is True and summary["status"] == "finished"
+    assert summary["recovered_at_end"] is True  # the ground truth agrees here
+    on_disk = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert on_disk["declared_at"] == summary["declared_at"] and on_disk["ambiguity"] == {}
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["stop=soon"], "stop='soon' is invalid: allowed: budget, declared"),
+        (["stop=declared", "method=retrain"], "stop=declared is invalid with method=retrain"),
+        (
+            ["stop=declared", "method=inverse_dynamics"],
+            "stop=declared is invalid with method=inverse_dynamics",
+        ),
+    ],
+)
+def test_bad_stop_is_one_line_before_any_work(compose_cfg, tmp_path, overrides, message):
+    """stop= other values, or a method without a declaration, stop the run before it writes anything."""
+    with pytest.raises(ConfigError) as info:
+        run(compose_cfg(*FAST, *overrides), output_dir=tmp_path / "never")
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)
+    assert not (tmp_path / "never").exists()
+
+
+def test_a_channel_pi_reads_but_f_cannot_pin_down_keeps_the_alarm_on():
+    """With a channel at risk (gsrl.identifiability), the alarm stands and nothing is declared, however
+    consistent the translator looks."""
+    agent = make_agent("swap_scale", population=3)
+    for _ in range(400):
+        agent.step()
+    confidence = Confidence(0.0, ["velocity"], ("position", "velocity"), 0.2)
+    for steps in (400, 400):
+        metrics = confidence.assess(agent, steps)
+    assert metrics["label_free/alarm"] is True and metrics["label_free/declared"] is False
+    assert confidence.declared_at is None and confidence.alarm["at_risk_channels"] == ["velocity"]
+
+
+def test_assessing_changes_nothing_the_loop_uses():
+    """The probe draws from its own generator and trains nothing: the loop goes on exactly as without it."""
+    plain, judged = make_agent("swap_scale"), make_agent("swap_scale")
+    confidence = Confidence(0.0, [], ("position", "velocity"), 0.2)
+    for step in range(300):
+        plain.step()
+        judged.step()
+        if step % 50 == 49:
+            confidence.assess(judged, step + 1)
+    assert plain.rng.bit_generator.state == judged.rng.bit_generator.state
+    for a, b in zip(plain.translator.parameters(), judged.translator.parameters(), strict=True):
+        assert np.array_equal(a.detach().numpy(), b.detach().numpy())
