@@ -235,14 +235,18 @@ def test_paper_fig6a_tiny_sweep_and_its_report(launch, tmp_path):
     assert set(rows) == {"method=gsrl", "method=retrain"}
     for label, cells in rows.items():
         group = [s for s in jobs if f"method={s['config']['method']['name']}" == label]
-        seeds, recovered, steps, returned, final_return, agreement, wall = cells
+        seeds, recovered, steps, returned, final_return, agreement, balanced, wall = cells
         assert seeds == "2"
         assert recovered == f"{sum(s['recovered_at_end'] for s in group)}/2"
         reached = [s["steps_to_recovery"] for s in group if s["steps_to_recovery"] is not None]
         assert steps == "never" if not reached else steps.startswith(f"{np.median(reached):.0f} (")
         back = [s["steps_to_return"] for s in group if s["steps_to_return"] is not None]
         assert returned == "never" if not back else returned.startswith(f"{np.median(back):.0f} (")
-        for cell, key, tol in ((final_return, "final_return", 0.051), (agreement, "final_agreement", 5e-4)):
+        for cell, key, tol in (
+            (final_return, "final_return", 0.051),
+            (agreement, "final_agreement", 5e-4),
+            (balanced, "final_balanced_agreement", 5e-4),
+        ):
             values = [s[key] for s in group]
             assert mean_std(cell) == pytest.approx((np.mean(values), np.std(values)), abs=tol)
         assert mean_std(wall)[0] == pytest.approx(np.mean([s["wall_s"] for s in group]), abs=0.051)
