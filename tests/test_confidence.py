@@ -23,28 +23,45 @@ def label_free_rows(out) -> list[dict]:
         return [{k: v for k, v in r.items() if k.startswith("label_free/")} for r in csv.DictReader(fh)]
 
 
-def test_label_free_signals_and_stopping_read_no_ground_truth(compose_cfg, tmp_path):
-    """The same run judged by another evaluation (other grid, episodes and seeds: other ground truth)
-    gives the same label_free/* values at every evaluation and stops at the same step."""
-    a = run(compose_cfg(*DECLARES), output_dir=tmp_path / "a")
-    b = run(
-        compose_cfg(*DECLARES, "eval.grid=15", "eval.episodes=2", "eval.seed=777"), output_dir=tmp_path / "b"
-    )
+@pytest.fixture(scope="module")
+def judged_twice(tmp_path_factory):
+    """One run with stop=declared, and the same run judged by another evaluation (other grid, episodes
+    and seeds: other ground truth): their output dirs and summaries."""
+    from conftest import CONF
+    from hydra import compose, initialize_config_dir
+
+    from gsrl.config import register_configs
+
+    register_configs()
+    root = tmp_path_factory.mktemp("judged")
+    extra = [f"cache_dir={root / 'cache'}"]
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg_a = compose("config", overrides=[*extra, *DECLARES])
+        cfg_b = compose(
+            "config", overrides=[*extra, *DECLARES, "eval.grid=15", "eval.episodes=2", "eval.seed=777"]
+        )
+    return root, run(cfg_a, output_dir=root / "a"), run(cfg_b, output_dir=root / "b")
+
+
+def test_label_free_signals_and_stopping_read_no_ground_truth(judged_twice):
+    """The same run judged by other ground truth gives the same label_free/* values at every
+    evaluation and stops at the same step."""
+    root, a, b = judged_twice
     assert a["final_agreement"] != b["final_agreement"]  # the ground truth did differ
-    assert label_free_rows(tmp_path / "a") == label_free_rows(tmp_path / "b")
+    assert label_free_rows(root / "a") == label_free_rows(root / "b")
     assert a["env_steps"] == b["env_steps"] and a["declared_at"] == b["declared_at"]
 
 
-def test_stop_declared_ends_the_run_at_the_first_declaring_evaluation(compose_cfg, tmp_path):
+def test_stop_declared_ends_the_run_at_the_first_declaring_evaluation(judged_twice):
     """stop=declared: the run stops at the evaluation whose declaration holds, with a full summary;
     steps stays the upper bound."""
-    summary = run(compose_cfg(*DECLARES), output_dir=tmp_path / "out")
-    rows = label_free_rows(tmp_path / "out")
+    root, summary, _ = judged_twice
+    rows = label_free_rows(root / "a")
     first = next(i for i, r in enumerate(rows) if r["label_free/declared"] == "True")
     assert summary["env_steps"] == summary["declared_at"] == 250 * first < 2500
     assert summary["declared_recovered"] is True and summary["status"] == "finished"
     assert summary["recovered_at_end"] is True  # the ground truth agrees here
-    on_disk = json.loads((tmp_path / "out" / "summary.json").read_text())
+    on_disk = json.loads((root / "a" / "summary.json").read_text())
     assert on_disk["declared_at"] == summary["declared_at"] and on_disk["ambiguity"] == {}
 
 
