@@ -14,10 +14,11 @@ before the change — at every evaluation:
   previous evaluation.
 
 ``label_free/confidence`` is the weakest of the three terms, each in [0, 1]; ``label_free/declared``
-holds when all three are 1 and the **ambiguity alarm** is off: the alarm stands while a distinct
+holds once all three have been 1, with the **ambiguity alarm** off, at ``STREAK`` evaluations in a
+row. The thresholds were chosen on heuristic π + oracle runs and checked on held-out DQN π runs
+(benchmarks/README.md, "Without ground truth"). The alarm stands while a distinct
 member is nearly as consistent as the acting one (a symmetry the dynamics cannot break), or π reads
-a channel the dynamics do not pin down (gsrl.identifiability). The thresholds and how often a
-declaration was wrong against ground truth: benchmarks/README.md.
+a channel the dynamics do not pin down (gsrl.identifiability).
 """
 
 from __future__ import annotations
@@ -34,10 +35,10 @@ from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
 FIT_SLACK, FIT_FLOOR = 3.0, 0.05  # fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR
-MARGIN_SURE = 3.0  # a distinct rival this many times less consistent: margin term 1
 ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
 DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this are distinct
-STABLE = 0.03  # the acting translation moved at most this (half-ranges) since the last evaluation
+STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation
+STREAK = 2  # evaluations in a row with every term at 1 and no alarm before the run is declared
 
 
 def scale_free_rmse(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -75,6 +76,7 @@ class Confidence:
     previous: np.ndarray | None = None  # the acting translation of the stability probe, last evaluation
     stability_probe: np.ndarray | None = None  # o⁺ of the first probe's starts, fixed for the run
     declared_at: int | None = None
+    streak: int = 0  # evaluations in a row that met the declaration's terms
     alarm: dict[str, Any] = field(default_factory=dict)
 
     def assess(self, agent: Any, steps: int) -> dict[str, Any]:
@@ -92,13 +94,14 @@ class Confidence:
         allowed = FIT_SLACK * self.floor + FIT_FLOOR
         terms = {
             "fit": ramp(residuals[acting], 2 * allowed, allowed),
-            "margin": 1.0 if rival is None else ramp(margin, 1.0, MARGIN_SURE),
+            "margin": 1.0 if rival is None else ramp(margin, 1.0, ALARM_MARGIN),
             "stability": ramp(drift, 2 * STABLE, STABLE),
         }
         alarm = bool(self.at_risk_channels) or (rival is not None and margin < ALARM_MARGIN)
         self.alarm = self.describe_alarm(alarm, acting, rival, agree, translations) if alarm else {}
         confidence = min(terms.values())
-        declared = confidence >= 1.0 and not alarm
+        self.streak = self.streak + 1 if confidence >= 1.0 and not alarm else 0
+        declared = self.streak >= STREAK
         self.declared_at = (self.declared_at or steps) if declared else None
         return {
             "label_free/confidence": confidence,
@@ -169,9 +172,10 @@ class Confidence:
             "previous": self.previous,
             "stability_probe": self.stability_probe,
             "declared_at": self.declared_at,
+            "streak": self.streak,
             "alarm": self.alarm,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.previous, self.stability_probe = state["previous"], state["stability_probe"]
-        self.declared_at, self.alarm = state["declared_at"], state["alarm"]
+        self.declared_at, self.streak, self.alarm = state["declared_at"], state["streak"], state["alarm"]

@@ -47,7 +47,7 @@ def test_label_free_signals_and_stopping_read_no_ground_truth(judged_twice):
     """The same run judged by other ground truth gives the same label_free/* values at every
     evaluation and stops at the same step."""
     root, a, b = judged_twice
-    assert a["final_agreement"] != b["final_agreement"]  # the ground truth did differ
+    assert a["source_return"] != b["source_return"]  # the ground truth did differ
     assert label_free_rows(root / "a") == label_free_rows(root / "b")
     assert a["env_steps"] == b["env_steps"] and a["declared_at"] == b["declared_at"]
 
