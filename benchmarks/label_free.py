@@ -2,65 +2,89 @@
 
     python benchmarks/label_free.py multirun/DATE/TIME [more sweep dirs]
 
-For every configuration (a job's overrides minus ``seed``) of the sweeps: the evaluations that
-declared recovery while the ground-truth criterion failed at the same step (wrong declarations),
-the runs with any, the runs that recovered at the end without being declared (missed), and the
-budget ``stop=declared`` would have used (the first declaring evaluation: runs are deterministic,
-so a budget run up to that step is the stopped run) against the steps to recovery.
+The declaration is re-derived from each evaluation's logged signals (``label_free/residual``,
+``floor``, ``drift``, ``alarm``) with gsrl.confidence's current thresholds, so runs logged under
+other thresholds are judged by today's rule. Per configuration (a job's overrides minus ``seed``):
+the evaluations that declared recovery while the ground-truth criterion failed at the same step
+(wrong declarations), the runs with any, the runs declared at the end but not recovered, the
+recovered runs that were declared at the end (recall), and the budget ``stop=declared`` uses (the
+first declaring evaluation: runs are deterministic, so the budget run up to that step is the
+stopped run) against the steps to recovery.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from gsrl.confidence import FIT_FLOOR, FIT_SLACK, STABLE, STREAK
 from gsrl.report import configurations, job_dirs, read_job
 
 
+def declarations(rows: list[dict]) -> list[bool]:
+    """Per evaluation, whether today's rule declares: fit and stability met and no alarm, STREAK in a row."""
+    flags, streak = [], 0
+    for r in rows:
+        residual, drift = r.get("label_free/residual", math.nan), r.get("label_free/drift", math.nan)
+        allowed = FIT_SLACK * r.get("label_free/floor", 0.0) + FIT_FLOOR
+        met = residual <= allowed and drift <= STABLE and r.get("label_free/alarm") == 0.0
+        streak = streak + 1 if met else 0
+        flags.append(streak >= STREAK)
+    return flags
+
+
 def run_figures(job) -> dict:
-    """One run: its declaring evaluations, the wrong ones, and its first declaration."""
-    rows = job.rows
-    declared = [r for r in rows if r.get("label_free/declared") == 1.0]
-    wrong = [r for r in declared if r.get("eval/recovered") != 1.0]
+    """One run: its declaring evaluations, the wrong ones, its first declaration and its outcome."""
+    flags = declarations(job.rows)
+    declared = [r for f, r in zip(flags, job.rows) if f]
     return {
         "declared": len(declared),
-        "wrong": len(wrong),
+        "wrong": sum(r.get("eval/recovered") != 1.0 for r in declared),
         "first_declared": declared[0]["env_steps"] if declared else None,
-        "declared_at_end": bool(job.summary.get("declared_recovered")),
+        "declared_at_end": bool(flags and flags[-1]),
         "recovered_at_end": bool(job.summary.get("recovered_at_end")),
         "steps_to_recovery": job.summary.get("steps_to_recovery"),
     }
 
 
-def configuration_line(label: str, runs: list[dict]) -> str:
-    """A markdown row: runs, evaluations declared (wrong), runs with a wrong declaration, recall at
-    the end, and stop=declared's median budget over the median steps to recovery."""
+def configuration_row(label: str, runs: list[dict]) -> str:
+    """A markdown row of the table :func:`main` prints."""
     recovered = [r for r in runs if r["recovered_at_end"]]
-    recall = sum(r["declared_at_end"] for r in recovered)
     firsts = [r["first_declared"] for r in runs if r["first_declared"] is not None]
     steps = [r["steps_to_recovery"] for r in runs if r["steps_to_recovery"] is not None]
     ratio = f"{np.median(firsts) / np.median(steps):.2f}" if firsts and steps else "n/a"
-    return (
-        f"| `{label}` | {len(runs)} | {sum(r['declared'] for r in runs)} ({sum(r['wrong'] for r in runs)}) "
-        f"| {sum(r['wrong'] > 0 for r in runs)} | {sum(r['declared_at_end'] and not r['recovered_at_end'] for r in runs)} "
-        f"| {recall}/{len(recovered)} | {np.median(firsts) if firsts else 'never'} | {ratio} |"
-    )
+    cells = [
+        f"`{label}`",
+        str(len(runs)),
+        f"{sum(r['declared'] for r in runs)} ({sum(r['wrong'] for r in runs)})",
+        str(sum(r["wrong"] > 0 for r in runs)),
+        str(sum(r["declared_at_end"] and not r["recovered_at_end"] for r in runs)),
+        f"{sum(r['declared_at_end'] for r in recovered)}/{len(recovered)}",
+        f"{np.median(firsts):.0f}" if firsts else "never",
+        ratio,
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+HEADER = (
+    "| configuration | runs | evaluations declared (wrong) | runs with a wrong declaration "
+    "| declared at the end, not recovered | recovered at the end and declared | median first declaration "
+    "| ÷ median steps to recovery |\n|---|---|---|---|---|---|---|---|"
+)
 
 
 def main(sweeps: list[str]) -> str:
+    """Print and return the table over every finished job of the sweeps."""
     jobs = [read_job(d) for sweep in sweeps for d in job_dirs(Path(sweep))]
     jobs = [j for j in jobs if j.summary is not None and j.summary.get("status") == "finished"]
-    lines = [
-        "| configuration | runs | evaluations declared (wrong) | runs with a wrong declaration "
-        "| declared at the end, not recovered | recovered at the end and declared | median first "
-        "declaration | ÷ median steps to recovery |",
-        "|---|---|---|---|---|---|---|---|",
+    rows = [
+        configuration_row(label, [run_figures(j) for j in group])
+        for label, group in configurations(jobs).items()
     ]
-    for label, group in configurations(jobs).items():
-        lines.append(configuration_line(label, [run_figures(j) for j in group]))
-    table = "\n".join(lines)
+    table = "\n".join([HEADER, *rows])
     print(table)
     return table
 
