@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from conftest import REPO, TESTS, isolated_env
 from omegaconf import OmegaConf
+from test_sweeps import TINY as SWEEP_TINY
 
 from gsrl.aggregate import COLUMNS, THROUGHPUT, aggregate, markdown_table, ratio_lines, retrain_ratios, twins
 from gsrl.report import (
@@ -166,18 +167,7 @@ def test_figure_title_says_mixed_for_what_the_configurations_differ_in():
     assert "policy SAC ·" in figure_title([sac])
 
 
-TINY = [
-    "policy=heuristic",
-    "forward_model=oracle",
-    "eval.episodes=3",
-    "eval.grid=11",
-    "eval.policy_maps=1",
-    "steps=40",
-    "eval_every=20",
-    "logger=none",
-    "threads=1",
-    "perturbation=custom",
-]
+TINY = [*SWEEP_TINY, "logger=none", "threads=1", "perturbation=custom"]  # test_sweeps' tiny jobs
 
 
 @pytest.fixture(scope="module")
