@@ -1,7 +1,7 @@
 """Recovery benchmark: success rate, steps to recovery and throughput per configuration over seeds.
 
     python -m gsrl.bench                       # the issue's grid: {heuristic, dqn} × {oracle, learned}
-    python -m gsrl.bench --policies heuristic --forward-models oracle --seeds 10 -o adaptation.tau=0.02
+    python -m gsrl.bench --policies heuristic --forward-models oracle --seeds 10 -o adaptation.population=4
     python -m gsrl.bench --suite --policies dqn --forward-models oracle --seeds 5   # envs × families
 
 Prints a markdown table and writes ``bench.json`` (and every job's outputs) under ``--out``.
