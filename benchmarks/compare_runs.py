@@ -35,7 +35,8 @@ def compare(before: Path, after: Path) -> bool:
         rows_same = rows(run) == rows(after / run.name)
         same &= not differing and rows_same
         print(
-            f"{run.name}: {len(keys)} summary keys, differing: {differing or 'none'}; metrics.csv identical: {rows_same}"
+            f"{run.name}: {len(keys)} summary keys, differing: {differing or 'none'}; "
+            f"metrics.csv identical: {rows_same}"
         )
     print("ALL IDENTICAL" if same else "DIFFERENCES")
     return same
