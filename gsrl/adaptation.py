@@ -33,7 +33,7 @@ from gsrl.consistency import (
     stored_loss,
 )
 from gsrl.dynamics import ForwardModel, collect_transitions, forward_model_errors
-from gsrl.envs import make_env
+from gsrl.envs import training_env
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.identifiability import identifiability
 from gsrl.optim import FusedAdam
@@ -236,7 +236,7 @@ class GSRLRun(TranslatorRun):
         self.forward_model = build(cfg.forward_model, **dtype)(
             policy=policy, policy_key=policy_key(cfg.policy), cache_dir=cfg.cache_dir
         )
-        env = make_env(cfg.env.id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+        env = training_env(cfg.env, perturbation)
         self.translator = translator_for(
             spec,
             env.observation_space.shape[0],

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 
@@ -38,6 +40,12 @@ def make_env(
     if perturbation is not None:
         env = PerturbationWrapper(env, perturbation)
     return env
+
+
+def training_env(env_cfg: Any, perturbation: ObsFn) -> gym.Env:
+    """The env every method trains on after the change: g⁺ with the ``env`` config's full-state
+    resets and episode limit (evaluation keeps gymnasium's own initialisation)."""
+    return make_env(env_cfg.id, perturbation, env_cfg.full_state_init, env_cfg.max_episode_steps)
 
 
 def old_observation(env: gym.Env) -> np.ndarray:

@@ -24,7 +24,7 @@ from torch import nn
 from gsrl.adaptation import Diverged
 from gsrl.cache import policy_key
 from gsrl.dynamics import TransitionMLP, Transitions, fit, load_cached_weights, pretrained
-from gsrl.envs import make_env
+from gsrl.envs import make_env, training_env
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, epsilon_greedy
@@ -221,7 +221,7 @@ class InverseDynamicsRun(Undeclared, TranslatorRun):
         self.inverse_model, self.accuracy = model(
             policy=policy, policy_key=policy_key(cfg.policy), cache_dir=cfg.cache_dir
         )
-        env = make_env(spec.env_id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+        env = training_env(cfg.env, perturbation)
         self.translator = translator_for(
             spec, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
         )

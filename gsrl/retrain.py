@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from gsrl.envs import make_env
+from gsrl.envs import training_env
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, quiet_logger
@@ -46,7 +46,7 @@ class Retrain(Undeclared):
         from stable_baselines3 import DQN
 
         self.name = name
-        env = make_env(spec.env_id, perturbation, cfg.env.full_state_init, cfg.env.max_episode_steps)
+        env = training_env(cfg.env, perturbation)
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise ConfigError(
                 f"method=retrain is invalid for env.id={env.unwrapped.spec.id!r}: allowed: envs with "
