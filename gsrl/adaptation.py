@@ -70,7 +70,9 @@ class GSRL:
         """``settings`` with every ``auto`` resolved (:func:`gsrl.settings.resolve_auto`); ``steps``,
         the run's budget, is what the learning rate decays over."""
         self.policy, self.forward_model, self.translator, self.s = policy, forward_model, translator, settings
-        self.loss = LossSettings(settings.huber_delta, beta, bool(settings.scale_free_loss))
+        self.loss = LossSettings(
+            settings.huber_delta, beta, bool(settings.scale_free_loss), settings.scale_free_delta
+        )
         self.budget = steps
         self.rng = np.random.default_rng(seed)
         self.action_space = env.action_space

@@ -50,11 +50,12 @@ class Loss:
 
 @dataclass(frozen=True)
 class LossSettings:
-    """The loss's constants: Huber's δ, the reconstruction weight β, the scale-free form."""
+    """The loss's constants: Huber's δ, the reconstruction weight β, the scale-free form and its δ."""
 
     huber_delta: float
     beta: float
     scale_free: bool
+    scale_free_delta: float
 
 
 def repeat_rows(actions: np.ndarray, members: int) -> torch.Tensor:
@@ -79,21 +80,27 @@ def scale_free_score(
 
 
 def scale_free_gradients(
-    y: torch.Tensor, per_dim: torch.Tensor, grad_y: torch.Tensor
+    y: torch.Tensor, residual: torch.Tensor, delta: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The translation loss divided per dimension by the spread of the member's own translations
-    y (P, d, B) (:func:`scale_free_score`'s first term), differentiated: the residual's part
-    (P, d, B), which the target's gradient mirrors, and the whole gradient w.r.t. y, which adds the
-    spread's part. Near the valley floor MountainCar is nearly linear, so f(α·x) ≈ α·f(x) and the
-    raw loss falls as μ shrinks toward the floor: the selected member's gain drifted from 0.93 to
-    0.3 in 3,000 steps. Divided by the spread, the loss no longer pays for that shrinking."""
+    """∂/∂y of the scale-free loss, mean Huber_δ((y − ô)/σ) with σ each dimension's spread (standard
+    deviation) of the member's own translations y (P, d, B) over the batch, ``residual`` = y − ô:
+    the residual's part (P, d, B), which the target's gradient mirrors, and the whole gradient, which
+    adds the spread's part.
+
+    Why divided by σ: near the valley floor MountainCar is nearly linear, so f(α·x) ≈ α·f(x) and the
+    raw loss falls as μ shrinks toward the floor (the selected member's gain drifted from 0.93 to 0.3
+    in 3,000 steps); in units of σ, shrinking gains nothing. Why Huber in those units, with a small δ:
+    with the true dynamics, 1 % of windows (a wall or a clip that a translation off by 1e-3 crosses
+    or not) held 99.7 % of the squared residual and kept the fit 5x from the truth; beyond δ they pull
+    with a bounded force, and since the threshold scales with σ, inflating μ gains nothing either
+    (benchmarks/README.md, "A robust scale-free loss")."""
     var = y.var(2, keepdim=True)
-    spread = var.clamp_min(1e-6)
-    residual_part = grad_y / spread
-    d, n = y.shape[1], y.shape[2]
-    through_spread = (per_dim.unsqueeze(2) / spread.square() / d) * (var > 1e-6)
-    grad = residual_part - through_spread * 2 * (y - y.mean(2, keepdim=True)) / (n - 1)
-    return residual_part, grad
+    sigma = var.clamp_min(1e-6).sqrt()
+    u = residual / sigma
+    psi = u.clamp(-delta, delta) / (sigma * y[0].numel())  # ∂loss/∂residual
+    d_sigma = (psi * u).sum(2, keepdim=True) * (var > 1e-6)  # −∂loss/∂σ
+    grad = psi - d_sigma * (y - y.mean(2, keepdim=True)) / ((y.shape[2] - 1) * sigma)
+    return psi, grad
 
 
 def pair_loss(
@@ -105,10 +112,11 @@ def pair_loss(
     target_columns = target.transpose(1, 2)  # (P, d, B)
     delta = s.huber_delta
     per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
-    grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
-    grad_target_y = grad_y
     if s.scale_free:
-        grad_target_y, grad_y = scale_free_gradients(y, per_dim, grad_y)
+        grad_target_y, grad_y = scale_free_gradients(y, y - target_columns, s.scale_free_delta)
+    else:
+        grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
+        grad_target_y = grad_y
     recon, hidden_decoder = tr.mu_inv.forward_columns(y)
     rec = nn.functional.huber_loss(recon, obs_columns.expand_as(recon), delta=delta, reduction="none")
     grad_recon = (recon - obs_columns).clamp(-delta, delta) * (s.beta / recon[0].numel())

@@ -52,6 +52,9 @@ class AdaptationSettings:
     # Train on that score too, so that shrinking μ toward a point gains nothing: true | false | auto
     # (auto: on with an exact forward model, the oracle; with a learned f it inflated μ).
     scale_free_loss: bool | str = "auto"
+    # Huber δ of the scale-free loss, in spreads of the member's own translations: windows f cannot
+    # follow (a wall, a clip) pull with a bounded force beyond it
+    scale_free_delta: float = 0.02
     selection_margin: float = 0.1  # switch the acting member only if another is this much better
     reinit_ratio: float = 2.0  # restart members whose running score > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
@@ -82,6 +85,7 @@ def check(s: AdaptationSettings) -> None:
     _require(0 < s.selection_ema <= 1, "selection_ema", s.selection_ema, "must be in (0, 1]")
     _require(0 <= s.selection_margin < 1, "selection_margin", s.selection_margin, "must be in [0, 1)")
     _require(s.huber_delta > 0, "huber_delta", s.huber_delta, "must be > 0")
+    _require(s.scale_free_delta > 0, "scale_free_delta", s.scale_free_delta, "must be > 0")
     _require(s.reinit_ratio >= 0, "reinit_ratio", s.reinit_ratio, "must be >= 0 (0: never restart)")
     scale_free = s.scale_free_loss
     _require(isinstance(scale_free, bool) or scale_free == "auto", "scale_free_loss", scale_free, _AUTO_BOOL)
