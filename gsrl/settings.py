@@ -53,7 +53,7 @@ class AdaptationSettings:
     # (auto: on with an exact forward model, the oracle; with a learned f it inflated μ).
     scale_free_loss: bool | str = "auto"
     # Huber δ of the scale-free loss, in spreads of the member's own translations: windows f cannot
-    # follow (a wall, a clip) pull with a bounded force beyond it
+    # follow (a wall, a clip) pull with a bounded force beyond it. robust.yaml takes the env's value.
     scale_free_delta: float = 0.02
     selection_margin: float = 0.1  # switch the acting member only if another is this much better
     reinit_ratio: float = 2.0  # restart members whose running score > ratio × the best (0: never)
@@ -100,7 +100,8 @@ _AUTO_RATE = "must be auto or a number in [0, 1] (0: act through μ)"
 
 def settings_from(node: DictConfig) -> AdaptationSettings:
     """The ``adaptation`` node as a checked dataclass (also for configs built without the schema)."""
-    typed = OmegaConf.merge(OmegaConf.structured(AdaptationSettings), node)
+    values = OmegaConf.to_container(node, resolve=True)  # ${env.…} resolves against the whole config
+    typed = OmegaConf.merge(OmegaConf.structured(AdaptationSettings), values)
     settings = OmegaConf.to_object(typed)
     check(settings)
     return settings

@@ -128,6 +128,14 @@ def test_robust_preset_is_the_schemas_defaults(compose_cfg):
     assert settings_from(compose_cfg().adaptation) == AdaptationSettings()
 
 
+def test_the_env_chooses_the_scale_free_delta_and_the_command_line_wins(compose_cfg):
+    """robust's scale_free_delta is the env's (CartPole: quadratic, MountainCar: 0.02); an override wins."""
+    assert settings_from(compose_cfg("env=cartpole").adaptation).scale_free_delta == 1000.0
+    assert settings_from(compose_cfg("env=mountain_car").adaptation).scale_free_delta == 0.02
+    override = compose_cfg("env=cartpole", "adaptation.scale_free_delta=0.5")
+    assert settings_from(override.adaptation).scale_free_delta == 0.5
+
+
 def test_paper_preset_lists_only_what_differs(compose_cfg):
     """Every key of paper.yaml changes a default, and the composed preset differs in those keys only."""
     listed = OmegaConf.to_container(OmegaConf.load(CONF / "adaptation" / "paper.yaml"))
