@@ -92,7 +92,6 @@ class Confidence:
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
         drift = self.drift(agent, acting)
         allowed = FIT_SLACK * self.floor + FIT_FLOOR
-        consensus = self.consensus(residuals, translations, acting, allowed)
         terms = {
             "fit": ramp(residuals[acting], 2 * allowed, allowed),
             "margin": 1.0 if rival is None else ramp(margin, 1.0, ALARM_MARGIN),
@@ -112,21 +111,8 @@ class Confidence:
             "label_free/floor": self.floor,
             "label_free/margin": margin if np.isfinite(margin) else None,
             "label_free/drift": drift if np.isfinite(drift) else None,
-            "label_free/consensus": consensus if np.isfinite(consensus) else None,
             **{f"label_free/{k}_term": v for k, v in terms.items()},
         }
-
-    @staticmethod
-    def consensus(residuals: np.ndarray, translations: torch.Tensor, acting: int, allowed: float) -> float:
-        """How far the nearest other member that also fits (residual within ``allowed``) translates the
-        probe from the acting one: RMS in half-ranges of the old box (inf if none fits). Members start
-        from different weights, so where the dynamics pin μ down the fitting ones meet; where the loss
-        is flat along some direction (a short λ), they stay apart by about the acting member's error."""
-        others = [m for m in range(len(residuals)) if m != acting and residuals[m] <= allowed]
-        if not others:
-            return np.inf
-        gaps = (translations[others] - translations[acting]).pow(2).mean((1, 2)).sqrt()
-        return float(gaps.min())
 
     @torch.no_grad()
     def drift(self, agent: Any, acting: int) -> float:

@@ -109,15 +109,3 @@ def test_assessing_changes_nothing_the_loop_uses():
     assert plain.rng.bit_generator.state == judged.rng.bit_generator.state
     for a, b in zip(plain.translator.parameters(), judged.translator.parameters(), strict=True):
         assert np.array_equal(a.detach().numpy(), b.detach().numpy())
-
-
-def test_consensus_is_the_nearest_other_fitting_member():
-    """consensus: RMS gap from the acting member to the closest other member that fits; members that
-    do not fit are ignored, and with none it is inf (never a false consensus)."""
-    import torch
-
-    acting = torch.zeros(1, 4, 2)
-    translations = torch.cat([acting, acting + 0.1, acting + 0.01, acting + 0.001])
-    residuals = np.array([0.01, 0.02, 0.03, 0.9])  # member 3 is nearest but does not fit
-    assert Confidence.consensus(residuals, translations, 0, allowed=0.05) == pytest.approx(0.01)
-    assert Confidence.consensus(residuals, translations, 0, allowed=0.015) == np.inf
