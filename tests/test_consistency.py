@@ -139,7 +139,9 @@ def test_written_out_gradient_equals_autograd_of_equation_9(settings):
         p.grad = None
     loss = agent.loss_and_gradients(pairs)
     if not agent.s.scale_free_loss:  # the scale-free objective is trained on; per_dim is the raw loss
-        torch.testing.assert_close(loss.per_dim.mean(1) + agent.loss.beta * loss.reconstruction, losses.detach())
+        torch.testing.assert_close(
+            loss.per_dim.mean(1) + agent.loss.beta * loss.reconstruction, losses.detach()
+        )
     for p, g in zip(params, want, strict=True):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
 

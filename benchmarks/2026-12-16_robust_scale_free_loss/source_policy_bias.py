@@ -1,19 +1,47 @@
-import glob, numpy as np, gymnasium as gym
+"""How much translation error a source DQN's return tolerates on MountainCar's 10 evaluation episodes.
+
+    python source_policy_bias.py ~/.cache/gsrl/policy/<key>/model.zip
+
+The policy reads its true observation plus a constant bias (or Gaussian noise) in half-ranges of the
+old box, on the evaluation's episode seeds (eval.seed = 10000 onwards).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import gymnasium as gym
+import numpy as np
 from stable_baselines3 import DQN
-m = DQN.load(glob.glob('/root/.cache/gsrl/policy/*/model.zip')[0], device='cpu')
-half = np.array([0.9, 0.07]); rng = np.random.default_rng(0)
-def run(seed, bias=np.zeros(2), noise=0.0):
-    env = gym.make('MountainCar-v0'); o,_ = env.reset(seed=seed); R=0
+
+HALF_RANGE = np.array([0.9, 0.07])
+SEEDS = range(10_000, 10_010)
+
+
+def episode_return(model: DQN, seed: int, bias: np.ndarray, noise: float, rng: np.random.Generator) -> float:
+    """One greedy episode of ``model`` reading o + bias (+ noise), all in half-ranges."""
+    env = gym.make("MountainCar-v0")
+    obs, _ = env.reset(seed=seed)
+    total = 0.0
     while True:
-        x = o + bias*half + noise*half*rng.standard_normal(2)
-        a,_ = m.predict(x.astype(np.float32), deterministic=True)
-        o,r,t,tr,_ = env.step(int(a)); R+=r
-        if t or tr: return R
-base=[run(10000+i) for i in range(10)]
-print('source', base, np.mean(base))
-for b in [0.002,0.005,0.01]:
-    for d in [np.array([1,0]),np.array([0,1]),np.array([-1,0]),np.array([0,-1])]:
-        rs=[run(10000+i,bias=b*d) for i in range(10)]
-        print('bias',b,d, np.mean(rs), [int(r) for r in rs])
-for nz in [0.002,0.005,0.01]:
-    print('noise',nz, np.mean([np.mean([run(10000+i,noise=nz) for i in range(10)]) for _ in range(3)]))
+        seen = obs + (bias + noise * rng.standard_normal(2)) * HALF_RANGE
+        action, _ = model.predict(seen.astype(np.float32), deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(int(action))
+        total += float(reward)
+        if terminated or truncated:
+            return total
+
+
+def main(path: str) -> None:
+    model, rng = DQN.load(path, device="cpu"), np.random.default_rng(0)
+    mean = lambda bias, noise=0.0: np.mean([episode_return(model, s, bias, noise, rng) for s in SEEDS])  # noqa: E731
+    print("source", mean(np.zeros(2)))
+    for size in (0.002, 0.005, 0.01):
+        for direction in ([1, 0], [0, 1], [-1, 0], [0, -1]):
+            print("bias", size, direction, mean(size * np.array(direction, dtype=float)))
+    for noise in (0.002, 0.005, 0.01):
+        print("noise", noise, np.mean([mean(np.zeros(2), noise) for _ in range(3)]))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
