@@ -1,0 +1,7 @@
+- policy=heuristic
+- forward_model=oracle
+- lookahead=1
+- seed=3
+- steps=5000
+- eval_every=250
+- logger=none
