@@ -2,7 +2,7 @@ id: Acrobot-v1
 full_state_init: true      # training env resets uniformly over the state box of gsrl.envs (see README)
 max_episode_steps: null    # null: gymnasium's registered limit (500)
 competent_return: -100     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
-scale_free_delta: 0.02  # adaptation.scale_free_delta here: the Huber δ of the scale-free loss (walls and clips are outliers)
+scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
   timesteps: 100000
   hyperparams:

@@ -2,7 +2,7 @@ id: CartPole-v1
 full_state_init: true      # training env resets uniformly over the state box of gsrl.envs (see README)
 max_episode_steps: null    # null: gymnasium's registered limit (500)
 competent_return: 475     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
-scale_free_delta: 1000.0  # adaptation.scale_free_delta here: no outliers to cap (no walls or clips); the pole's large residuals are the signal
+scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's large residuals are the signal
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
   timesteps: 50000
   hyperparams:

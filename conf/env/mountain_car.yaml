@@ -2,7 +2,7 @@ id: MountainCar-v0
 full_state_init: true      # training env resets uniformly over the state space (paper, section 5)
 max_episode_steps: null    # null: gymnasium's registered limit (200)
 competent_return: -130     # a source policy the framework trains must reach this: the zoo DQNs score -100 to -125 (not gymnasium's -110)
-scale_free_delta: 0.02  # adaptation.scale_free_delta here: the Huber δ of the scale-free loss (walls and clips are outliers)
+scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, MountainCar-v0
   timesteps: 120000
   hyperparams:

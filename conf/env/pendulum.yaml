@@ -9,7 +9,7 @@ id: Pendulum-v1
 full_state_init: true      # training env resets uniformly over θ ∈ [-π, π], θ̇ ∈ [-8, 8]
 max_episode_steps: null    # null: gymnasium's registered limit (200)
 competent_return: -200     # a source policy the framework trains must reach this: no gymnasium threshold; the zoo's SAC scores about -100, one that never swings up -1,000 or below
-scale_free_delta: 0.02  # adaptation.scale_free_delta here: the Huber δ of the scale-free loss (walls and clips are outliers)
+scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 sac:                       # policy=sac: rl-baselines3-zoo's sac.yml, Pendulum-v1
   timesteps: 20000
   hyperparams:
