@@ -138,13 +138,14 @@ class GSRL:
         windows = self.collector.drain()
         if windows is None:
             return
-        self.translator.input_norm.update(torch.from_numpy(windows.start))
+        buf = self.buffer
+        self.translator.observe(torch.from_numpy(windows.start), torch.from_numpy(buf.start[: buf.size]))
         targets = None
         if self.target_mu is not None:
             targets = insertion_targets(
                 self.translator, self.target_mu, self.forward_model, windows.start, windows.actions
             )
-        self.buffer.add(windows, targets)
+        buf.add(windows, targets)
 
     def train(self, gradient_steps: int) -> None:
         for _ in range(gradient_steps):
@@ -245,6 +246,7 @@ class GSRLRun(TranslatorRun):
             settings.hidden,
             settings.population,
             settings.normalise_input,
+            settings.rank_input,
         )
         self.agent = GSRL(
             env,

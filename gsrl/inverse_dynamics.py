@@ -160,7 +160,8 @@ class InverseDynamicsAdaptation:
     def step(self) -> None:
         """One real env step, stored, and one update once the buffer holds learning_starts steps."""
         # o⁺ statistics over every observation acted on (each episode's first too), as GSRL's windows
-        self.translator.input_norm.update(torch.from_numpy(self.obs[None]))
+        kept = torch.from_numpy(self.buffer.obs[: self.buffer.size])
+        self.translator.observe(torch.from_numpy(self.obs[None]), kept)
         action = self.act(self.obs)
         next_obs, _, terminated, truncated, _ = self.env.step(action)
         self.buffer.add(self.obs, action, next_obs)
@@ -223,7 +224,12 @@ class InverseDynamicsRun(Undeclared, TranslatorRun):
         )
         env = training_env(cfg.env, perturbation)
         self.translator = translator_for(
-            spec, env.observation_space.shape[0], settings.hidden, 1, settings.normalise_input
+            spec,
+            env.observation_space.shape[0],
+            settings.hidden,
+            1,
+            settings.normalise_input,
+            settings.rank_input,
         )
         self.agent = InverseDynamicsAdaptation(
             env, policy, self.inverse_model, self.translator, settings, epsilon, cfg.beta, cfg.seed

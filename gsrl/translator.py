@@ -2,8 +2,9 @@
 
 Each member is the paper's network (one hidden layer of 128 tanh units, linear output, Xavier
 weights, zero biases). Members share data but not weights; all P are evaluated with one ``baddbmm``
-per layer. Inputs are standardised with running statistics of o⁺ (seen data only); outputs live in
-*normalised old units* ``(o - centre) / half_range`` of the old observation bounds, which the agent
+per layer. Inputs are standardised with running statistics of o⁺ (seen data only), and with
+``rank_input`` each channel's empirical CDF rides beside it (:class:`QuantileFeatures`); outputs live
+in *normalised old units* ``(o - centre) / half_range`` of the old observation bounds, which the agent
 knew before the change.
 """
 
@@ -93,6 +94,44 @@ class RunningNorm(nn.Module):
         return (x - self.mean) / self.var.clamp_min(1e-12).sqrt()
 
 
+class QuantileFeatures(nn.Module):
+    """Each o⁺ channel's empirical CDF in [-1, 1], piecewise linear between quantile knots: a monotone
+    re-encoding of a channel (a saturating sensor) leaves it unchanged, so μ need not learn to undo one.
+
+    The knots are refit from every o⁺ kept each time the rows seen double, from ``first_fit`` through
+    ``last_fit`` rows, then stay fixed so that μ's late, fine fit is not disturbed; before the first
+    fit the features are 0."""
+
+    def __init__(self, dim: int, knots: int = 64, first_fit: int = 64, last_fit: int = 8192):
+        super().__init__()
+        self.register_buffer("levels", torch.linspace(-1.0, 1.0, knots))
+        self.register_buffer("knots", torch.zeros(dim, knots))
+        self.register_buffer("next_fit", torch.tensor(first_fit))
+        self.register_buffer("fitted", torch.tensor(False))
+        self.last_fit = last_fit
+
+    @torch.no_grad()
+    def maybe_fit(self, kept: torch.Tensor) -> None:
+        """Refit the knots from ``kept`` (every o⁺ the loop keeps) when the schedule says so."""
+        rows = kept.shape[0]
+        if rows < int(self.next_fit) or int(self.next_fit) > self.last_fit:
+            return
+        quantiles = torch.linspace(0.0, 1.0, self.knots.shape[1], dtype=torch.float64)
+        self.knots.copy_(torch.quantile(kept.double(), quantiles, dim=0).T)
+        self.next_fit.fill_(2 * rows)
+        self.fitted.fill_(True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.fitted:
+            return torch.zeros_like(x)
+        flat = x.reshape(-1, x.shape[-1]).T.contiguous()  # (d, N)
+        upper = torch.searchsorted(self.knots, flat).clamp(1, self.knots.shape[1] - 1)
+        low, high = self.knots.gather(1, upper - 1), self.knots.gather(1, upper)
+        t = ((flat - low) / (high - low).clamp_min(1e-12)).clamp(0.0, 1.0)
+        u = self.levels[upper - 1] + t * (self.levels[upper] - self.levels[upper - 1])
+        return u.T.reshape(x.shape)
+
+
 class Translator(nn.Module):
     """μ and μ⁻¹ for P members, with old-unit normalisation built in."""
 
@@ -104,20 +143,34 @@ class Translator(nn.Module):
         hidden: int = 128,
         members: int = 1,
         normalise_input: bool = True,
+        rank_input: bool = False,
     ):
         super().__init__()
         old_dim = old_low.shape[0]
         self.members = members
         self.normalise_input = normalise_input
         self.input_norm = RunningNorm(new_dim)
+        self.quantiles = QuantileFeatures(new_dim) if rank_input else None
         self.register_buffer("centre", (old_high + old_low) / 2)
         self.register_buffer("half_range", (old_high - old_low) / 2)
-        self.mu = PopulationMLP(members, new_dim, hidden, old_dim)
-        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim)
+        view = 2 * new_dim if rank_input else new_dim
+        self.mu = PopulationMLP(members, view, hidden, old_dim)
+        self.mu_inv = PopulationMLP(members, old_dim, hidden, view)
+
+    def observe(self, batch: torch.Tensor, kept: torch.Tensor) -> None:
+        """Update the input statistics with o⁺ just seen (``batch``), and the quantile knots from
+        every o⁺ kept so far (``kept``, which may already include the batch) on their schedule."""
+        self.input_norm.update(batch)
+        if self.quantiles is not None:
+            self.quantiles.maybe_fit(kept)
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
-        """The translator's (and decoder target's) view of o⁺."""
-        return self.input_norm(obs_plus) if self.normalise_input else obs_plus
+        """The translator's (and decoder target's) view of o⁺: standardised, and with ``rank_input``
+        each channel's empirical CDF beside it."""
+        view = self.input_norm(obs_plus) if self.normalise_input else obs_plus
+        if self.quantiles is None:
+            return view
+        return torch.cat([view, self.quantiles(obs_plus)], -1)
 
     def encode(self, obs_plus: torch.Tensor) -> torch.Tensor:
         """μ in normalised old units: (N, d⁺) or (P, N, d⁺) -> (P, N, d)."""
@@ -148,7 +201,7 @@ class Translator(nn.Module):
 
 
 def translator_for(
-    spec: EnvSpec, new_dim: int, hidden: int, members: int, normalise_input: bool
+    spec: EnvSpec, new_dim: int, hidden: int, members: int, normalise_input: bool, rank_input: bool
 ) -> Translator:
     """μ and μ⁻¹ for the env's old observations, in the normalised units of its spec's old box
     (finite even where gymnasium's own Box is not)."""
@@ -159,4 +212,5 @@ def translator_for(
         hidden=hidden,
         members=members,
         normalise_input=normalise_input,
+        rank_input=rank_input,
     )

@@ -9,6 +9,7 @@ learning_starts: 16
 pairs_per_window: 1
 targets: stored
 normalise_input: false
+rank_input: false
 scale_free_selection: false
 scale_free_loss: false
 reinit_ratio: 0.0
