@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.translator import PopulationMLP, RunningNorm, Translator
+from gsrl.translator import PopulationMLP, QuantileFeatures, RunningNorm, Translator
 
 LOW = torch.tensor([-1.2, -0.07])
 HIGH = torch.tensor([0.6, 0.07])
@@ -102,14 +102,21 @@ def test_running_norm_matches_batch_statistics():
     torch.testing.assert_close(z.std(0, unbiased=False), torch.ones(3), rtol=1e-3, atol=1e-3)
 
 
-@pytest.mark.parametrize("normalise_input", [True, False])
-def test_translate_equals_forward_member(normalise_input):
+@pytest.mark.parametrize(("normalise_input", "rank_input"), [(True, True), (True, False), (False, False)])
+def test_translate_equals_forward_member(normalise_input, rank_input):
     """translate(obs, m) (the acting path) equals forward(obs)[m] (the training path)."""
     torch.manual_seed(4)
     tr = Translator(
-        new_dim=3, old_low=LOW, old_high=HIGH, hidden=32, members=5, normalise_input=normalise_input
+        new_dim=3,
+        old_low=LOW,
+        old_high=HIGH,
+        hidden=32,
+        members=5,
+        normalise_input=normalise_input,
+        rank_input=rank_input,
     )
-    tr.input_norm.update(torch.randn(200, 3) * torch.tensor([5.0, 0.1, 1.0]) + 2.0)
+    seen = torch.randn(200, 3) * torch.tensor([5.0, 0.1, 1.0]) + 2.0
+    tr.observe(seen, seen)
     obs = torch.randn(17, 3)
     full = tr(obs)
     assert full.shape == (5, 17, 2)
@@ -135,3 +142,35 @@ def test_decoder_maps_old_units_back_to_new_dim():
     y = tr.encode(torch.randn(6, 3))
     assert y.shape == (2, 6, 2)
     assert tr.decode(y).shape == (2, 6, 3)
+
+
+def test_quantile_features_are_blind_to_a_monotone_warp():
+    """Fit on o⁺ and on a monotone warp of it (a saturating channel, an exponential one), the
+    features agree to within one knot interval (exactly at the knots): μ sees the same input
+    whatever the warp."""
+    x = torch.randn(4000, 2, dtype=torch.float64) * torch.tensor([1.0, 0.01], dtype=torch.float64)
+    warped = torch.stack([torch.tanh(3 * x[:, 0]), torch.exp(50 * x[:, 1])], 1)
+    plain, bent = QuantileFeatures(2), QuantileFeatures(2)
+    plain.maybe_fit(x.float())
+    bent.maybe_fit(warped.float())
+    probe = torch.randn(500, 2, dtype=torch.float64) * torch.tensor([1.0, 0.01], dtype=torch.float64)
+    probe_warped = torch.stack([torch.tanh(3 * probe[:, 0]), torch.exp(50 * probe[:, 1])], 1)
+    u, v = plain(probe.float()), bent(probe_warped.float())
+    torch.testing.assert_close(u, v, rtol=0, atol=2 / 63)  # 64 knots: 63 intervals over [-1, 1]
+    assert (u - v).abs().mean() < 0.005
+    assert u.abs().max() <= 1 and u.std(0).min() > 0.5  # spread over [-1, 1], like a uniform's 0.58
+
+
+def test_quantile_features_fit_on_doublings_then_stay_fixed():
+    """Zero before the first fit; refit each time the rows kept double, up to last_fit rows."""
+    q = QuantileFeatures(1, knots=8, first_fit=10, last_fit=40)
+    data = torch.linspace(0.0, 1.0, 200)[:, None]
+    assert torch.equal(q(data[:5]), torch.zeros(5, 1))
+    fits = []
+    for rows in range(1, 201):
+        before = q.knots.clone()
+        q.maybe_fit(data[:rows])
+        if not torch.equal(before, q.knots):
+            fits.append(rows)
+    assert fits == [10, 20, 40]
+    torch.testing.assert_close(q.knots[0, [0, -1]], torch.tensor([0.0, data[39, 0]]))
