@@ -169,7 +169,7 @@ def attached_loss(tr: Translator, f: ForwardModel, pairs: Pairs, s: LossSettings
     with torch.enable_grad():
         preds = window_rollouts(f, x0, pairs.actions, pairs.k)
     target = gather_targets(tr, preds.detach(), pairs.k)
-    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[:, windows:], target, s)
+    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[: tr.new_dim, windows:], target, s)
     grad_starts = through_rollout(tr, preds, x0, grad_target_y, pairs.k)
     tr.mu.backward_columns(columns, hidden, torch.cat([grad_starts, grad_y], 2))
     return loss
@@ -181,7 +181,7 @@ def stored_loss(tr: Translator, pairs: Pairs, s: LossSettings) -> Loss:
     columns = tr.standardise(torch.from_numpy(pairs.obs_plus)).T.contiguous()
     y, hidden = tr.mu.forward_columns(columns)
     target = torch.from_numpy(pairs.stored).transpose(0, 1)  # (P, B, d)
-    loss, grad_y, _ = pair_loss(tr, y, columns, target, s)
+    loss, grad_y, _ = pair_loss(tr, y, columns[: tr.new_dim], target, s)
     tr.mu.backward_columns(columns, hidden, grad_y)
     return loss
 

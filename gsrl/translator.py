@@ -173,7 +173,8 @@ class Translator(nn.Module):
         self.register_buffer("half_range", (old_high - old_low) / 2)
         view = 2 * new_dim if rank_input else new_dim
         self.mu = PopulationMLP(members, view, hidden, old_dim, rank_readers(members, new_dim, rank_input))
-        self.mu_inv = PopulationMLP(members, old_dim, hidden, view)
+        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim)
+        self.new_dim = new_dim
 
     def observe(self, batch: torch.Tensor, kept: torch.Tensor) -> None:
         """Update the input statistics with o⁺ just seen (``batch``), and the quantile knots from
@@ -183,8 +184,8 @@ class Translator(nn.Module):
             self.quantiles.maybe_fit(kept)
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
-        """The translator's (and decoder target's) view of o⁺: standardised, and with ``rank_input``
-        each channel's empirical CDF beside it."""
+        """μ's view of o⁺: standardised, and with ``rank_input`` each channel's empirical CDF beside
+        it; the decoder μ⁻¹ reconstructs the standardised part alone (the first ``new_dim``)."""
         view = self.input_norm(obs_plus) if self.normalise_input else obs_plus
         if self.quantiles is None:
             return view
@@ -195,7 +196,7 @@ class Translator(nn.Module):
         return self.mu(self.standardise(obs_plus))
 
     def decode(self, y: torch.Tensor) -> torch.Tensor:
-        """μ⁻¹ from normalised old units back to standardised o⁺."""
+        """μ⁻¹ from normalised old units back to standardised o⁺ (without the CDF features)."""
         return self.mu_inv(y)
 
     def to_old(self, y: torch.Tensor) -> torch.Tensor:

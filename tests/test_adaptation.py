@@ -71,6 +71,7 @@ def make_agent(
         hidden=s.hidden,
         members=s.population,
         normalise_input=s.normalise_input,
+        rank_input=s.rank_input,
     )
     return GSRL(
         env,
@@ -117,6 +118,21 @@ def test_input_statistics_cover_all_stored_windows():
     starts = buf.start[: buf.size].astype(np.float64)
     np.testing.assert_allclose(norm.mean.numpy(), starts.mean(0), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(norm.var.numpy(), starts.var(0), rtol=1e-3, atol=1e-8)
+
+
+def test_odd_members_never_read_the_rank_features():
+    """With rank_input, the odd members' weights on the CDF features stay exactly zero through
+    training and restarts, the even members' do not; the knots are fitted on the stored starts."""
+    agent = make_agent("swap_scale", population=4, learning_starts=50, max_steps=30, reinit_patience=20)
+    for _ in range(300):
+        agent.step()
+    tr = agent.translator
+    assert agent.updates > 0 and bool(tr.quantiles.fitted)
+    rank_weights = tr.mu.w1[:, 2:, :].detach().abs().sum((1, 2))
+    assert torch.equal(rank_weights[1::2], torch.zeros(2)) and bool((rank_weights[0::2] > 0).all())
+    fitted_on = int(tr.quantiles.next_fit) // 2  # the rows kept at the last fit
+    starts = torch.from_numpy(agent.buffer.start[:fitted_on])
+    torch.testing.assert_close(tr.quantiles.knots[:, -1], starts.max(0).values)
 
 
 @pytest.mark.parametrize("train_freq, gradient_steps", [(1, 1), (3, 2)])

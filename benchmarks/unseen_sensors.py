@@ -1,0 +1,45 @@
+"""Held-out sensor changes for ``perturbation=custom``: smooth, invertible, nonlinear maps that mix
+every channel, in no family's form. No default was tuned on them; they are run after the fact.
+
+    PYTHONPATH=benchmarks python -m gsrl.bench --suite --envs mountain_car cartpole --families custom \\
+        --policies source --forward-models oracle -o perturbation.fn=unseen_sensors.mix_warp_mix
+
+Each function works on any env of the suite: it finds the env from the observation's width
+(MountainCar 2, Pendulum 3, CartPole 4, Acrobot 6) and works in that env's normalised old units.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+
+from gsrl.perturbations import old_box, well_conditioned
+
+ENV_BY_WIDTH = {2: "MountainCar-v0", 3: "Pendulum-v1", 4: "CartPole-v1", 6: "Acrobot-v1"}
+SEED = 20261216
+
+
+@cache
+def _parts(width: int) -> tuple[np.ndarray, ...]:
+    """The env's old box and two seeded, well-conditioned mixings for this width."""
+    centre, half = old_box(ENV_BY_WIDTH[width])
+    rng = np.random.default_rng(SEED + width)
+    return centre, half, well_conditioned(rng, width, width), well_conditioned(rng, width, width)
+
+
+def mix_warp_mix(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = B · tanh(A z): mix all channels, saturate each, mix again (invertible: A, B full rank)."""
+    centre, half, a, b = _parts(len(obs))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    return b @ np.tanh(a @ z)
+
+
+def coupled(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = A (z + 0.5 sin(2 roll(z))) with one channel kept as is: an additive coupling (invertible),
+    not monotone in any one channel, then a mixing."""
+    centre, half, a, _ = _parts(len(obs))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    shifted = z.copy()
+    shifted[1:] = z[1:] + 0.5 * np.sin(2 * z[:-1])  # each channel bent by its predecessor, z[0] kept
+    return a @ shifted
