@@ -119,9 +119,10 @@ def pair_loss(
         grad_target_y = grad_y
     recon, hidden_decoder = tr.mu_inv.forward_columns(y)
     rec = nn.functional.huber_loss(recon, obs_columns.expand_as(recon), delta=delta, reduction="none")
-    grad_recon = (recon - obs_columns).clamp(-delta, delta) * (s.beta / recon[0].numel())
+    weights, batch = tr.recon_weights, recon.shape[2]  # (P, view, 1): each member's target entries
+    grad_recon = (recon - obs_columns).clamp(-delta, delta) * weights * (s.beta / batch)
     grad_y = grad_y + tr.mu_inv.backward_columns(y, hidden_decoder, grad_recon, input_grad=True)
-    return Loss(per_dim, rec.mean((1, 2)), y), grad_y, grad_target_y
+    return Loss(per_dim, (rec * weights).sum(1).mean(1), y), grad_y, grad_target_y
 
 
 def window_rollouts(f: ForwardModel, x0: torch.Tensor, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
@@ -169,7 +170,7 @@ def attached_loss(tr: Translator, f: ForwardModel, pairs: Pairs, s: LossSettings
     with torch.enable_grad():
         preds = window_rollouts(f, x0, pairs.actions, pairs.k)
     target = gather_targets(tr, preds.detach(), pairs.k)
-    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[: tr.new_dim, windows:], target, s)
+    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[:, windows:], target, s)
     grad_starts = through_rollout(tr, preds, x0, grad_target_y, pairs.k)
     tr.mu.backward_columns(columns, hidden, torch.cat([grad_starts, grad_y], 2))
     return loss
@@ -181,7 +182,7 @@ def stored_loss(tr: Translator, pairs: Pairs, s: LossSettings) -> Loss:
     columns = tr.standardise(torch.from_numpy(pairs.obs_plus)).T.contiguous()
     y, hidden = tr.mu.forward_columns(columns)
     target = torch.from_numpy(pairs.stored).transpose(0, 1)  # (P, B, d)
-    loss, grad_y, _ = pair_loss(tr, y, columns[: tr.new_dim], target, s)
+    loss, grad_y, _ = pair_loss(tr, y, columns, target, s)
     tr.mu.backward_columns(columns, hidden, grad_y)
     return loss
 

@@ -182,8 +182,7 @@ class InverseDynamicsAdaptation:
         old = tr.to_old(y)
         logits = self.inverse_model(old[: len(idx)], old[len(idx) :])
         action_loss = nn.functional.cross_entropy(logits, torch.from_numpy(buf.actions[idx]))
-        target = tr.standardise(pair)[:, : tr.new_dim]  # μ⁻¹ reconstructs the standardised view
-        rec = nn.functional.huber_loss(tr.decode(y[None])[0], target, delta=self.s.huber_delta)
+        rec = nn.functional.huber_loss(tr.decode(y[None])[0], tr.standardise(pair), delta=self.s.huber_delta)
         loss = action_loss + self.beta * rec
         if not torch.isfinite(loss):
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {float(loss)}")

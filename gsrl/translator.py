@@ -17,19 +17,14 @@ from gsrl.specs import EnvSpec
 
 
 class PopulationMLP(nn.Module):
-    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out).
+    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out)."""
 
-    ``inputs`` (P, d_in) of 0/1 says which inputs each member reads: the weights of an unread input
-    start at zero and get no gradient (:meth:`backward_columns`), so they stay zero."""
-
-    def __init__(self, members: int, d_in: int, hidden: int, d_out: int, inputs: torch.Tensor | None = None):
+    def __init__(self, members: int, d_in: int, hidden: int, d_out: int):
         super().__init__()
         self.w1 = nn.Parameter(torch.empty(members, d_in, hidden))
         self.b1 = nn.Parameter(torch.zeros(members, 1, hidden))
         self.w2 = nn.Parameter(torch.empty(members, hidden, d_out))
         self.b2 = nn.Parameter(torch.zeros(members, 1, d_out))
-        reads = torch.ones(members, d_in) if inputs is None else inputs.float()
-        self.register_buffer("reads", reads.unsqueeze(2))  # (P, d_in, 1), as w1's rows
         self.reset_members(torch.ones(members, dtype=torch.bool))
 
     @torch.no_grad()
@@ -38,7 +33,6 @@ class PopulationMLP(nn.Module):
         for p in range(self.w1.shape[0]):
             if which[p]:
                 nn.init.xavier_uniform_(self.w1[p])
-                self.w1[p].mul_(self.reads[p])
                 nn.init.xavier_uniform_(self.w2[p])
                 self.b1[p].zero_()
                 self.b2[p].zero_()
@@ -72,7 +66,7 @@ class PopulationMLP(nn.Module):
         self.w2.grad = torch.bmm(grad_out, h.transpose(1, 2)).transpose(1, 2).contiguous()
         self.b2.grad = grad_out.sum(2).unsqueeze(1)
         grad_h = torch.ops.aten.tanh_backward(torch.bmm(self.w2.detach(), grad_out), h)
-        self.w1.grad = torch.bmm(self.per_member(x), grad_h.transpose(1, 2)) * self.reads
+        self.w1.grad = torch.bmm(self.per_member(x), grad_h.transpose(1, 2))
         self.b1.grad = grad_h.sum(2).unsqueeze(1)
         return torch.bmm(self.w1.detach(), grad_h) if input_grad else None
 
@@ -138,16 +132,18 @@ class QuantileFeatures(nn.Module):
         return u.T.reshape(x.shape)
 
 
-def rank_readers(members: int, new_dim: int, rank_input: bool) -> torch.Tensor:
-    """Which of μ's inputs each member reads: with ``rank_input``, the even members read both views
-    and the odd ones the standardised view alone (a lone member reads both). The CDF lets a member
-    undo a warp, but costs precision on a linear change (benchmarks/README.md); the population's
-    selection chooses per run."""
+def reconstruction_weights(members: int, new_dim: int, rank_input: bool) -> torch.Tensor:
+    """Each member's weight on each entry of μ⁻¹'s target (P, view, 1), summing to 1 per member.
+
+    With ``rank_input`` the even members reconstruct the CDF features too, which keeps apart the
+    states a saturating sensor squeezes together, and the odd members the standardised view alone:
+    a target μ⁻¹ cannot fit exactly biases μ, which costs precision on a linear change
+    (benchmarks/README.md). The selection picks per run; a lone member reconstructs both."""
     if not rank_input:
-        return torch.ones(members, new_dim)
-    reads = torch.ones(members, 2 * new_dim)
-    reads[1::2, new_dim:] = 0
-    return reads
+        return torch.full((members, new_dim, 1), 1.0 / new_dim)
+    weights = torch.ones(members, 2 * new_dim, 1)
+    weights[1::2, new_dim:] = 0
+    return weights / weights.sum(1, keepdim=True)
 
 
 class Translator(nn.Module):
@@ -172,9 +168,9 @@ class Translator(nn.Module):
         self.register_buffer("centre", (old_high + old_low) / 2)
         self.register_buffer("half_range", (old_high - old_low) / 2)
         view = 2 * new_dim if rank_input else new_dim
-        self.mu = PopulationMLP(members, view, hidden, old_dim, rank_readers(members, new_dim, rank_input))
-        self.mu_inv = PopulationMLP(members, old_dim, hidden, new_dim)
-        self.new_dim = new_dim
+        self.mu = PopulationMLP(members, view, hidden, old_dim)
+        self.mu_inv = PopulationMLP(members, old_dim, hidden, view)
+        self.register_buffer("recon_weights", reconstruction_weights(members, new_dim, rank_input))
 
     def observe(self, batch: torch.Tensor, kept: torch.Tensor) -> None:
         """Update the input statistics with o⁺ just seen (``batch``), and the quantile knots from
@@ -184,8 +180,8 @@ class Translator(nn.Module):
             self.quantiles.maybe_fit(kept)
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
-        """μ's view of o⁺: standardised, and with ``rank_input`` each channel's empirical CDF beside
-        it; the decoder μ⁻¹ reconstructs the standardised part alone (the first ``new_dim``)."""
+        """The translator's (and decoder target's) view of o⁺: standardised, and with ``rank_input``
+        each channel's empirical CDF beside it."""
         view = self.input_norm(obs_plus) if self.normalise_input else obs_plus
         if self.quantiles is None:
             return view
@@ -196,7 +192,7 @@ class Translator(nn.Module):
         return self.mu(self.standardise(obs_plus))
 
     def decode(self, y: torch.Tensor) -> torch.Tensor:
-        """μ⁻¹ from normalised old units back to standardised o⁺ (without the CDF features)."""
+        """μ⁻¹ from normalised old units back to standardised o⁺."""
         return self.mu_inv(y)
 
     def to_old(self, y: torch.Tensor) -> torch.Tensor:

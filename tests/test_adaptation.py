@@ -120,19 +120,18 @@ def test_input_statistics_cover_all_stored_windows():
     np.testing.assert_allclose(norm.var.numpy(), starts.var(0), rtol=1e-3, atol=1e-8)
 
 
-def test_odd_members_never_read_the_rank_features():
-    """With rank_input, the odd members' weights on the CDF features stay exactly zero through
-    training and restarts, the even members' do not; the knots are fitted on the stored starts."""
-    agent = make_agent("swap_scale", population=4, learning_starts=50, max_steps=30, reinit_patience=20)
+def test_the_quantile_knots_are_fitted_on_the_stored_starts():
+    """With rank_input (the default) the CDF features come from the o⁺ the loop stored, nothing else."""
+    agent = make_agent("swap_scale", learning_starts=50, max_steps=30)
     for _ in range(300):
         agent.step()
-    tr = agent.translator
-    assert agent.updates > 0 and bool(tr.quantiles.fitted)
-    rank_weights = tr.mu.w1[:, 2:, :].detach().abs().sum((1, 2))
-    assert torch.equal(rank_weights[1::2], torch.zeros(2)) and bool((rank_weights[0::2] > 0).all())
-    fitted_on = int(tr.quantiles.next_fit) // 2  # the rows kept at the last fit
+    q = agent.translator.quantiles
+    assert agent.updates > 0 and bool(q.fitted)
+    fitted_on = int(q.next_fit) // 2  # the rows kept at the last fit
     starts = torch.from_numpy(agent.buffer.start[:fitted_on])
-    torch.testing.assert_close(tr.quantiles.knots[:, -1], starts.max(0).values)
+    torch.testing.assert_close(
+        q.knots[:, [0, -1]], torch.stack([starts.min(0).values, starts.max(0).values], 1)
+    )
 
 
 @pytest.mark.parametrize("train_freq, gradient_steps", [(1, 1), (3, 2)])

@@ -109,18 +109,10 @@ def autograd_loss(agent: GSRL, pairs: Pairs) -> torch.Tensor:
     else:
         trans = huber(y, target, delta=s.huber_delta, reduction="none").mean((1, 2))
     recon = tr.decode(y)
-    target_recon = tr.standardise(obs_plus)[..., : tr.new_dim].expand_as(recon)
-    rec = huber(recon, target_recon, delta=s.huber_delta, reduction="none").mean((1, 2))
+    target_recon = tr.standardise(obs_plus).expand_as(recon)
+    weights = tr.recon_weights.transpose(1, 2)  # (P, 1, view): each member's target entries
+    rec = (huber(recon, target_recon, delta=s.huber_delta, reduction="none") * weights).sum(2).mean(1)
     return trans + agent.loss.beta * rec
-
-
-def autograd_backward(agent: GSRL, pairs: Pairs) -> torch.Tensor:
-    """Autograd's gradient of every member's loss into the weights, as the loop applies it: a
-    member's weights on an input it does not read (PopulationMLP.reads) get none."""
-    losses = autograd_loss(agent, pairs)
-    losses.sum().backward()
-    agent.translator.mu.w1.grad *= agent.translator.mu.reads
-    return losses
 
 
 @pytest.mark.parametrize(
@@ -141,7 +133,8 @@ def test_written_out_gradient_equals_autograd_of_equation_9(settings):
     agent = filled(**settings)
     pairs = agent.sample()
     params = list(agent.translator.parameters())
-    losses = autograd_backward(agent, pairs)
+    losses = autograd_loss(agent, pairs)
+    losses.sum().backward()
     want = [p.grad.clone() for p in params]
     for p in params:
         p.grad = None
@@ -161,7 +154,7 @@ def test_an_update_moves_the_weights_as_autograd_and_adam_would():
     rng_state = agent.rng.bit_generator.state
     pairs = agent.sample()
     params = list(agent.translator.parameters())
-    autograd_backward(agent, pairs)
+    autograd_loss(agent, pairs).sum().backward()
     want = [p.detach().clone().requires_grad_() for p in params]
     for w, p in zip(want, params, strict=True):
         w.grad, p.grad = p.grad, None

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from gsrl.translator import PopulationMLP, QuantileFeatures, RunningNorm, Translator
+from gsrl.translator import PopulationMLP, QuantileFeatures, RunningNorm, Translator, reconstruction_weights
 
 LOW = torch.tensor([-1.2, -0.07])
 HIGH = torch.tensor([0.6, 0.07])
@@ -174,3 +174,14 @@ def test_quantile_features_fit_on_doublings_then_stay_fixed():
             fits.append(rows)
     assert fits == [10, 20, 40]
     torch.testing.assert_close(q.knots[0, [0, -1]], torch.tensor([0.0, data[39, 0]]))
+
+
+def test_odd_members_reconstruct_the_standardised_view_alone():
+    """With rank_input, μ⁻¹'s target weights: even members over both views, odd members over the
+    standardised one; each member's weights sum to 1 (without it, the plain mean over o⁺)."""
+    w = reconstruction_weights(4, 3, rank_input=True)[..., 0]
+    torch.testing.assert_close(w.sum(1), torch.ones(4))
+    assert torch.equal(w[0], torch.full((6,), 1 / 6)) and torch.equal(w[1, 3:], torch.zeros(3))
+    torch.testing.assert_close(w[1, :3], torch.full((3,), 1 / 3))
+    assert torch.equal(reconstruction_weights(2, 3, rank_input=False)[..., 0], torch.full((2, 3), 1 / 3))
+    assert torch.equal(reconstruction_weights(1, 2, rank_input=True)[0, :, 0], torch.full((4,), 0.25))
