@@ -167,13 +167,14 @@ class GSRL:
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
+        progress = min(1.0, self.env_steps / self.budget)
+        self.translator.fade_rank_reconstruction(1.0 - progress)
         loss = self.loss_and_gradients(self.sample())
         trans = loss.per_dim.mean(1)
         total = trans + self.loss.beta * loss.reconstruction  # (P,)
         if not torch.isfinite(total).all():
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
         if self.s.lr_final is not None:
-            progress = min(1.0, self.env_steps / self.budget)
             self.optimiser.param_groups[0]["lr"] = self.s.lr + (self.s.lr_final - self.s.lr) * progress
         self.optimiser.step()
         self.updates += 1

@@ -132,18 +132,23 @@ class QuantileFeatures(nn.Module):
         return u.T.reshape(x.shape)
 
 
-def reconstruction_weights(members: int, new_dim: int, rank_input: bool) -> torch.Tensor:
-    """Each member's weight on each entry of μ⁻¹'s target (P, view, 1), summing to 1 per member.
+def reconstruction_weights(
+    members: int, new_dim: int, rank_input: bool, rank_share: float = 1.0
+) -> torch.Tensor:
+    """Each member's weight on each entry of μ⁻¹'s target (P, view, 1).
 
-    With ``rank_input`` the even members reconstruct the CDF features too, which keeps apart the
-    states a saturating sensor squeezes together, and the odd members the standardised view alone:
-    a target μ⁻¹ cannot fit exactly biases μ, which costs precision on a linear change
-    (benchmarks/README.md). The selection picks per run; a lone member reconstructs both."""
+    With ``rank_input`` the even members reconstruct the CDF features too, at ``rank_share`` of the
+    standardised entries' weight, which keeps apart the states a saturating sensor squeezes together;
+    the odd members reconstruct the standardised view alone. A target μ⁻¹ cannot fit exactly biases
+    μ, which costs precision on a linear change (benchmarks/README.md), so the loop fades the share
+    out over the run. The selection picks per run; a lone member reconstructs both."""
+    weights = torch.full((members, new_dim, 1), 1.0 / (2 * new_dim if rank_input else new_dim))
     if not rank_input:
-        return torch.full((members, new_dim, 1), 1.0 / new_dim)
-    weights = torch.ones(members, 2 * new_dim, 1)
-    weights[1::2, new_dim:] = 0
-    return weights / weights.sum(1, keepdim=True)
+        return weights
+    rank = weights * rank_share
+    rank[1::2] = 0
+    weights[1::2] *= 2  # the odd members' standardised entries weigh what they do without the CDF
+    return torch.cat([weights, rank], 1)
 
 
 class Translator(nn.Module):
@@ -171,6 +176,7 @@ class Translator(nn.Module):
         self.mu = PopulationMLP(members, view, hidden, old_dim)
         self.mu_inv = PopulationMLP(members, old_dim, hidden, view)
         self.register_buffer("recon_weights", reconstruction_weights(members, new_dim, rank_input))
+        self.rank_input, self.new_dim = rank_input, new_dim
 
     def observe(self, batch: torch.Tensor, kept: torch.Tensor) -> None:
         """Update the input statistics with o⁺ just seen (``batch``), and the quantile knots from
@@ -178,6 +184,12 @@ class Translator(nn.Module):
         self.input_norm.update(batch)
         if self.quantiles is not None:
             self.quantiles.maybe_fit(kept)
+
+    @torch.no_grad()
+    def fade_rank_reconstruction(self, share: float) -> None:
+        """Weigh the even members' CDF reconstruction at ``share`` (1 at the start, 0 at the end)."""
+        if self.rank_input:
+            self.recon_weights.copy_(reconstruction_weights(self.members, self.new_dim, True, share))
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
         """The translator's (and decoder target's) view of o⁺: standardised, and with ``rank_input``

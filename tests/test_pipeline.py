@@ -39,6 +39,8 @@ def test_translator_learns_swap_scale_without_ground_truth(compose_cfg, tmp_path
     """GSRL with the oracle learns the paper's affine re-encoding within 3000 real steps."""
     # Measured (seed 2, robust preset with gradient=full, 2026-12-15): grid gt error 0.60 -> 0.11,
     # visited gt error 0.087 -> 0.054, agreement 0.31 -> 0.97, return -200 -> -129 (source -120).
+    # With rank_input (2026-12-16) μ's first layer is wider, so its random start differs: agreement
+    # at step 0 is 0.63.
     # The visited-state error is already low at step 0 (an untrained translator leaves the car at the
     # bottom of the valley, near the centre of the box), so "much lower than at step 0" is judged on
     # the grid.
@@ -52,7 +54,7 @@ def test_translator_learns_swap_scale_without_ground_truth(compose_cfg, tmp_path
     assert grid1 < 0.3 and grid1 < 0.5 * grid0
     assert float(last["translator/gt_error"]) < 0.15
     assert summary["final_gt_error"] == pytest.approx(float(last["translator/gt_error"]))
-    assert float(first["eval/agreement"]) < 0.6 and float(last["eval/agreement"]) > 0.9
+    assert float(first["eval/agreement"]) < 0.7 and float(last["eval/agreement"]) > 0.9
     assert float(last["eval/return"]) > float(first["eval/return"]) + 40
     # the auto settings as resolved for the oracle (exact f), in the summary
     assert summary["adaptation/scale_free_loss"] is True and summary["adaptation/acting_average"] == 0.0
@@ -113,13 +115,14 @@ def test_policy_map_checkpoints_are_evaluation_steps(steps, every, maps):
 
 @pytest.mark.slow
 def test_redundant_sensors_change_the_dimension_end_to_end(compose_cfg, tmp_path):
-    """o⁺ ∈ R⁴ (three mixed sensors, one dead) for o ∈ R²: μ maps 4 -> 2 and learns from f alone."""
+    """o⁺ ∈ R⁴ (three mixed sensors, one dead) for o ∈ R²: μ maps 4 (and their CDFs) -> 2 and learns
+    from f alone."""
     # Seed 0 with the robust defaults (2026-12-16): grid error 0.72 -> 0.018, agreement 0.48 -> 0.97.
     # Seeds 1 and 2 of 0-5 stalled at a grid error of 0.3-0.4 on this family (benchmarks/README.md).
     cfg = compose_cfg(*FAST, "perturbation=redundant", "steps=2000", "eval_every=1000", "seed=0")
     summary = run(cfg, output_dir=tmp_path / "out")
     weights = torch.load(tmp_path / "out" / "translator.pt")
-    assert weights["mu.w1"].shape[1] == 4 and weights["mu.w2"].shape[2] == 2
+    assert weights["mu.w1"].shape[1] == 8 and weights["mu.w2"].shape[2] == 2  # 4 standardised, 4 CDF
     rows = read_metrics(tmp_path / "out" / "metrics.csv")
     grid0, grid1 = float(rows[0]["translator/gt_error_grid"]), float(rows[-1]["translator/gt_error_grid"])
     assert summary["status"] == "finished" and grid1 < 0.5 * grid0, (grid0, grid1)
