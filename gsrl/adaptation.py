@@ -109,6 +109,11 @@ class GSRL:
         return self.collector.episodes
 
     @property
+    def progress(self) -> float:
+        """The fraction of the budget done: what the learning rate and the CDF reconstruction follow."""
+        return min(1.0, self.env_steps / self.budget)
+
+    @property
     def selected(self) -> int:
         """The acting member."""
         return self.population.selected
@@ -167,15 +172,14 @@ class GSRL:
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
-        progress = min(1.0, self.env_steps / self.budget)
-        self.translator.fade_rank_reconstruction(1.0 - progress)
+        self.translator.fade_rank_reconstruction(1.0 - self.progress)
         loss = self.loss_and_gradients(self.sample())
         trans = loss.per_dim.mean(1)
         total = trans + self.loss.beta * loss.reconstruction  # (P,)
         if not torch.isfinite(total).all():
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
         if self.s.lr_final is not None:
-            self.optimiser.param_groups[0]["lr"] = self.s.lr + (self.s.lr_final - self.s.lr) * progress
+            self.optimiser.param_groups[0]["lr"] = self.s.lr + (self.s.lr_final - self.s.lr) * self.progress
         self.optimiser.step()
         self.updates += 1
         self.population.follow()

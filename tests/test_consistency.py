@@ -154,6 +154,7 @@ def test_an_update_moves_the_weights_as_autograd_and_adam_would():
     rng_state = agent.rng.bit_generator.state
     pairs = agent.sample()
     params = list(agent.translator.parameters())
+    agent.translator.fade_rank_reconstruction(1.0 - agent.progress)  # as the update weighs μ⁻¹'s target
     autograd_loss(agent, pairs).sum().backward()
     want = [p.detach().clone().requires_grad_() for p in params]
     for w, p in zip(want, params, strict=True):

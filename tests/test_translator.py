@@ -177,11 +177,13 @@ def test_quantile_features_fit_on_doublings_then_stay_fixed():
 
 
 def test_odd_members_reconstruct_the_standardised_view_alone():
-    """With rank_input, μ⁻¹'s target weights: even members over both views, odd members over the
-    standardised one; each member's weights sum to 1 (without it, the plain mean over o⁺)."""
+    """With rank_input, μ⁻¹'s target weights: even members over both views (the CDF part at its
+    share), odd members over the standardised one as without the CDF; without it, the plain mean."""
     w = reconstruction_weights(4, 3, rank_input=True)[..., 0]
-    torch.testing.assert_close(w.sum(1), torch.ones(4))
     assert torch.equal(w[0], torch.full((6,), 1 / 6)) and torch.equal(w[1, 3:], torch.zeros(3))
     torch.testing.assert_close(w[1, :3], torch.full((3,), 1 / 3))
+    faded = reconstruction_weights(4, 3, rank_input=True, rank_share=0.25)[..., 0]
+    torch.testing.assert_close(faded[:, :3], w[:, :3])
+    torch.testing.assert_close(faded[0, 3:], torch.full((3,), 0.25 / 6))
     assert torch.equal(reconstruction_weights(2, 3, rank_input=False)[..., 0], torch.full((2, 3), 1 / 3))
     assert torch.equal(reconstruction_weights(1, 2, rank_input=True)[0, :, 0], torch.full((4,), 0.25))
