@@ -46,7 +46,9 @@ class AdaptationSettings:
     targets: Targets = Targets.attached
     target_update_every: int = 500  # targets=stored: env steps between hard copies of μ into μ̄
     normalise_input: bool = True  # standardise o⁺ with running statistics of what the loop saw
-    rank_input: bool = True  # feed μ each o⁺ channel's empirical CDF too: blind to a monotone warp
+    # μ also reads each o⁺ channel's empirical CDF (blind to a monotone warp), and the even members
+    # reconstruct it, fading out over the run (gsrl.translator.reconstruction_weights)
+    rank_input: bool = True
     huber_delta: float = 1.0
     selection_ema: float = 0.02  # weight of the newest loss in each member's running score
     scale_free_selection: bool = True  # score = translation loss / spread of the member's translations
