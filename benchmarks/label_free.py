@@ -1,6 +1,6 @@
 """How often the label-free declaration was wrong, against the ground truth of the same runs.
 
-    python benchmarks/label_free.py multirun/DATE/TIME [more sweep dirs]
+    python benchmarks/label_free.py multirun/DATE/TIME [more sweep dirs, or gsrl.bench --out dirs]
 
 The declaration is re-derived from each evaluation's logged signals (``label_free/residual``,
 ``floor``, ``drift``, ``alarm``) with gsrl.confidence's current thresholds, so runs logged under
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from gsrl.confidence import FIT_FLOOR, FIT_SLACK, STABLE, STREAK
-from gsrl.report import configurations, job_dirs, read_job
+from gsrl.report import Job, configurations, job_dirs, read_job
 
 
 def declarations(rows: list[dict]) -> list[bool]:
@@ -76,9 +76,21 @@ HEADER = (
 )
 
 
+def bench_jobs(out: Path) -> list[Job]:
+    """The jobs of a ``gsrl.bench`` output dir (``<configuration>/seed<N>/``, no ``.hydra``), each
+    labelled by its configuration's dir name."""
+    summaries = sorted(out.glob("**/seed*/summary.json"))
+    return [
+        read_job(s.parent, overrides=[f"bench={s.parent.parent.name}"])
+        for s in summaries
+        if not (s.parent / ".hydra").is_dir()
+    ]
+
+
 def main(sweeps: list[str]) -> str:
     """Print and return the table over every finished job of the sweeps."""
     jobs = [read_job(d) for sweep in sweeps for d in job_dirs(Path(sweep))]
+    jobs += [j for sweep in sweeps for j in bench_jobs(Path(sweep))]
     jobs = [j for j in jobs if j.summary is not None and j.summary.get("status") == "finished"]
     rows = [
         configuration_row(label, [run_figures(j) for j in group])

@@ -90,9 +90,11 @@ def cell(value: str | None) -> float:
     return BOOLEANS[value] if value in BOOLEANS else float(value)
 
 
-def read_job(path: Path, rows: bool = True) -> Job:
-    """A job's overrides, summary and (``rows``) evaluation rows from metrics.csv."""
-    overrides = yaml.safe_load((path / ".hydra" / "overrides.yaml").read_text()) or []
+def read_job(path: Path, rows: bool = True, overrides: list[str] | None = None) -> Job:
+    """A job's overrides (from ``.hydra``, unless given), summary and (``rows``) evaluation rows from
+    metrics.csv."""
+    if overrides is None:
+        overrides = yaml.safe_load((path / ".hydra" / "overrides.yaml").read_text()) or []
     summary_file = path / "summary.json"
     summary = json.loads(summary_file.read_text()) if summary_file.is_file() else None
     job = Job(path, [str(o) for o in overrides], summary)
