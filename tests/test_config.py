@@ -136,6 +136,14 @@ def test_the_env_chooses_the_scale_free_delta_and_the_command_line_wins(compose_
     assert settings_from(override.adaptation).scale_free_delta == 0.5
 
 
+def test_the_env_chooses_rank_input_and_the_command_line_wins(compose_cfg):
+    """robust's rank_input is the env's (CartPole: off, MountainCar: on); an override wins."""
+    assert settings_from(compose_cfg("env=cartpole").adaptation).rank_input is False
+    assert settings_from(compose_cfg("env=mountain_car").adaptation).rank_input is True
+    override = compose_cfg("env=cartpole", "adaptation.rank_input=true")
+    assert settings_from(override.adaptation).rank_input is True
+
+
 def test_paper_preset_lists_only_what_differs(compose_cfg):
     """Every key of paper.yaml changes a default, and the composed preset differs in those keys only."""
     listed = OmegaConf.to_container(OmegaConf.load(CONF / "adaptation" / "paper.yaml"))

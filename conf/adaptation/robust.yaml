@@ -5,3 +5,4 @@
 # the run. Why each value: benchmarks/README.md. This file sets only what an env chooses (its
 # conf/env/*.yaml); override keys here or on the command line (adaptation.population=4).
 scale_free_delta: ${env.scale_free_delta}
+rank_input: ${env.rank_input}
