@@ -3,7 +3,7 @@ full_state_init: true      # training env resets uniformly over the state box of
 max_episode_steps: null    # null: gymnasium's registered limit (500)
 competent_return: -100     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
-rank_input: true           # adaptation.rank_input here: μ reads (and half the members reconstruct) each channel's CDF
+rank_input: false          # off, as on Pendulum (cos/sin channels); not measured in the loop here
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
   timesteps: 100000
   hyperparams:

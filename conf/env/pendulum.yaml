@@ -10,7 +10,7 @@ full_state_init: true      # training env resets uniformly over θ ∈ [-π, π]
 max_episode_steps: null    # null: gymnasium's registered limit (200)
 competent_return: -200     # a source policy the framework trains must reach this: no gymnasium threshold; the zoo's SAC scores about -100, one that never swings up -1,000 or below
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
-rank_input: true           # adaptation.rank_input here: μ reads (and half the members reconstruct) each channel's CDF
+rank_input: false          # off: affine 0/3 with it, 1/3 without (agreements 0.54-0.78 against up to 0.96)
 sac:                       # policy=sac: rl-baselines3-zoo's sac.yml, Pendulum-v1
   timesteps: 20000
   hyperparams:
