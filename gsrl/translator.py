@@ -107,8 +107,12 @@ class QuantileFeatures(nn.Module):
         self.register_buffer("levels", torch.linspace(-1.0, 1.0, knots))
         self.register_buffer("knots", torch.zeros(dim, knots))
         self.register_buffer("next_fit", torch.tensor(first_fit))
-        self.register_buffer("fitted", torch.tensor(False))
-        self.last_fit = last_fit
+        self.first_fit, self.last_fit = first_fit, last_fit
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the knots were fit yet (a fit moves ``next_fit`` past ``first_fit``)."""
+        return int(self.next_fit) > self.first_fit
 
     @torch.no_grad()
     def maybe_fit(self, kept: torch.Tensor) -> None:
@@ -119,7 +123,6 @@ class QuantileFeatures(nn.Module):
         quantiles = torch.linspace(0.0, 1.0, self.knots.shape[1], dtype=torch.float64)
         self.knots.copy_(torch.quantile(kept.double(), quantiles, dim=0).T)
         self.next_fit.fill_(2 * rows)
-        self.fitted.fill_(True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.fitted:
@@ -176,7 +179,7 @@ class Translator(nn.Module):
         self.mu = PopulationMLP(members, view, hidden, old_dim)
         self.mu_inv = PopulationMLP(members, old_dim, hidden, view)
         self.register_buffer("recon_weights", reconstruction_weights(members, new_dim, rank_input))
-        self.rank_input, self.new_dim = rank_input, new_dim
+        self.new_dim = new_dim
 
     def observe(self, batch: torch.Tensor, kept: torch.Tensor) -> None:
         """Update the input statistics with o⁺ just seen (``batch``), and the quantile knots from
@@ -188,7 +191,7 @@ class Translator(nn.Module):
     @torch.no_grad()
     def fade_rank_reconstruction(self, share: float) -> None:
         """Weigh the even members' CDF reconstruction at ``share`` (1 at the start, 0 at the end)."""
-        if self.rank_input:
+        if self.quantiles is not None:
             self.recon_weights.copy_(reconstruction_weights(self.members, self.new_dim, True, share))
 
     def standardise(self, obs_plus: torch.Tensor) -> torch.Tensor:
