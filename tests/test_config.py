@@ -144,6 +144,16 @@ def test_the_env_chooses_rank_input_and_the_command_line_wins(compose_cfg):
     assert settings_from(override.adaptation).rank_input is True
 
 
+def test_the_env_chooses_gradient_steps_and_the_command_line_wins(compose_cfg):
+    """robust's updates per env step are the env's (MountainCar: 2, CartPole: 1); an override wins;
+    the paper preset keeps one."""
+    assert settings_from(compose_cfg("env=mountain_car").adaptation).gradient_steps == 2
+    assert settings_from(compose_cfg("env=cartpole").adaptation).gradient_steps == 1
+    override = compose_cfg("env=mountain_car", "adaptation.gradient_steps=3")
+    assert settings_from(override.adaptation).gradient_steps == 3
+    assert settings_from(compose_cfg("adaptation=paper").adaptation).gradient_steps == 1
+
+
 def test_paper_preset_lists_only_what_differs(compose_cfg):
     """Every key of paper.yaml changes a default, and the composed preset differs in those keys only."""
     listed = OmegaConf.to_container(OmegaConf.load(CONF / "adaptation" / "paper.yaml"))

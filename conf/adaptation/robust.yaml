@@ -6,3 +6,4 @@
 # conf/env/*.yaml); override keys here or on the command line (adaptation.population=4).
 scale_free_delta: ${env.scale_free_delta}
 rank_input: ${env.rank_input}
+gradient_steps: ${env.gradient_steps}

@@ -4,6 +4,7 @@ max_episode_steps: null    # null: gymnasium's registered limit (500)
 competent_return: -100     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 rank_input: false          # off, as on Pendulum (cos/sin channels); not measured in the loop here
+gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
   timesteps: 100000
   hyperparams:

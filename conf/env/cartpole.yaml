@@ -4,6 +4,7 @@ max_episode_steps: null    # null: gymnasium's registered limit (500)
 competent_return: 475     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's large residuals are the signal
 rank_input: false          # off: it moved which cart offset the loop settles on (x is unpinned by the dynamics)
+gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
   timesteps: 50000
   hyperparams:
