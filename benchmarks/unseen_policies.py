@@ -3,7 +3,8 @@
 Issue 19 asks that GSRL also re-use controllers that SB3's PPO and A2C trained. This script trains
 them on the *old* encoding with rl-baselines3-zoo's CartPole-v1 values (the zoo's other envs
 normalise observations with VecNormalize, which a saved ``policy=sb3`` model does not carry),
-reports each one's greedy return, and saves ``<out>/<algo>.zip`` for ``policy=sb3``:
+reports each one's greedy return (on the competence check's episodes), and saves
+``<out>/<algo>.zip`` for ``policy=sb3``:
 
     python benchmarks/unseen_policies.py --out /tmp/unseen_policies
     python -m gsrl.bench --suite --envs cartpole --families affine --policies sb3 \\
@@ -17,10 +18,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.env_util import make_vec_env
+
+from gsrl.policies import SB3Policy
+from gsrl.source import source_return
 
 ZOO = {  # rl-baselines3-zoo, hyperparams/{ppo,a2c}.yml, CartPole-v1 (schedules as constants)
     "PPO": (
@@ -41,22 +43,6 @@ ZOO = {  # rl-baselines3-zoo, hyperparams/{ppo,a2c}.yml, CartPole-v1 (schedules 
 }
 
 
-def greedy_return(model, env_id: str, episodes: int = 10) -> float:
-    """Mean return of the model acting greedily on the old encoding (seeds 0..episodes-1)."""
-    env = gym.make(env_id)
-    returns = []
-    for seed in range(episodes):
-        obs, _ = env.reset(seed=seed)
-        done, total = False, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
@@ -70,7 +56,8 @@ def main() -> None:
         model = algo("MlpPolicy", env, seed=args.seed, device="cpu", **hyperparams)
         model.learn(steps)
         model.save(args.out / f"{name}.zip")
-        print(f"{name}: {steps} steps, greedy return {greedy_return(model, 'CartPole-v1'):.1f}")
+        policy = SB3Policy(args.out / f"{name}.zip", name, "CartPole-v1")
+        print(f"{name}: {steps} steps, greedy return {source_return(policy, 'CartPole-v1'):.1f}")
 
 
 if __name__ == "__main__":
