@@ -7,6 +7,10 @@ in its dynamics depends on where the cart is). Whether that matters depends on �
 change under the same shift, the translated policy can disagree with π wherever that offset lands.
 Both figures use only f, π and transitions from before the change (no reward, no ground truth of
 the new encoding), so a run can say in its summary where it cannot work, and why.
+
+A third says whether f's λ-step targets are stable: how much its rollout magnifies a small error of
+the start. Acrobot's magnifies it ×2,300 at λ = 10 (99th percentile; MountainCar ×2, CartPole ×3):
+there even the right translator drifts off, because its residual error, magnified, drives the fit.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ log = logging.getLogger(__name__)
 SHIFT = 0.1  # the probing shift, in half-ranges of the channel
 AMBIGUOUS = 0.01  # an offset residual below this: the dynamics carry the shift along unchanged
 AT_RISK = 0.01  # π's actions change on more than this fraction of states under the shift
+GROWTH_PROBE = 1e-3  # the start error probed for the rollout's growth, in half-ranges (linear regime)
+UNSTABLE_GROWTH = 100.0  # 99th-percentile growth above this: f's λ-step targets are unstable
 
 
 @torch.no_grad()
@@ -41,6 +47,18 @@ def offset_residuals(
         moved = rollout(f, start + shift, actions)
         residuals.append(float(((moved - (base + shift)) / half_range).pow(2).mean().sqrt()) / SHIFT)
     return np.array(residuals)
+
+
+@torch.no_grad()
+def rollout_growth(
+    f: ForwardModel, start: torch.Tensor, actions: torch.Tensor, half_range: torch.Tensor
+) -> np.ndarray:
+    """Per window, the factor by which f's λ-step rollout magnifies a small random error of its start
+    (normalised old units, seeded directions): how sensitive the loop's targets are to μ(o⁺_s)."""
+    directions = torch.randn(start.shape, generator=torch.Generator().manual_seed(0))
+    error = GROWTH_PROBE * directions / directions.norm(dim=1, keepdim=True)
+    base, moved = rollout(f, start, actions), rollout(f, start + error * half_range, actions)
+    return (((moved[:, -1] - base[:, -1]) / half_range).norm(dim=1) / GROWTH_PROBE).numpy()
 
 
 @torch.no_grad()
@@ -73,7 +91,8 @@ def identifiability(
     tolerance: float,
 ) -> dict[str, Any]:
     """Summary entries: each channel's offset residual and π's sensitivity to it, the channels the
-    dynamics cannot pin down, and those of them π depends on (where recovery can fail)."""
+    dynamics cannot pin down, those of them π depends on (where recovery can fail), and how much f's
+    λ-step rollout magnifies a start's error (where the targets are unstable)."""
     start, actions, _ = lookahead_windows(data, lookahead)
     scale = torch.as_tensor(half_range, dtype=torch.float32)
     obs = torch.as_tensor(data.obs, dtype=torch.float32)
@@ -81,6 +100,16 @@ def identifiability(
         f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions), scale
     )
     sensitivity = policy_sensitivity(policy, obs, scale, tolerance)
+    growth = rollout_growth(f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions), scale)
+    median, p99 = (float(q) for q in np.quantile(growth, [0.5, 0.99]))
+    if p99 > UNSTABLE_GROWTH:
+        log.warning(
+            "identifiability: f's %d-step rollout magnifies a start's error ×%.0f (99th percentile, median "
+            "×%.1f): targets that far ahead are unstable, so even the right translator can drift off",
+            lookahead,
+            p99,
+            median,
+        )
     ambiguous = [n for n, r in zip(names, residuals) if r < AMBIGUOUS]
     at_risk = [n for n, r, s in zip(names, residuals, sensitivity) if r < AMBIGUOUS and s > AT_RISK]
     if at_risk:
@@ -94,4 +123,7 @@ def identifiability(
         **{f"identifiability/policy_sensitivity_{n}": float(s) for n, s in zip(names, sensitivity)},
         "identifiability/ambiguous_channels": ambiguous,
         "identifiability/at_risk_channels": at_risk,
+        "identifiability/rollout_growth_median": median,
+        "identifiability/rollout_growth_p99": p99,
+        "identifiability/unstable_rollout": p99 > UNSTABLE_GROWTH,
     }

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from gsrl.dynamics import ORACLES, collect_transitions
-from gsrl.identifiability import AMBIGUOUS, identifiability
+from gsrl.identifiability import AMBIGUOUS, UNSTABLE_GROWTH, identifiability
 from gsrl.policies import heuristic
 from gsrl.specs import env_spec
 
@@ -23,11 +23,11 @@ class ReadsCartPosition:
         return (obs[..., 2] + 0.5 * obs[..., 3] + 0.2 * obs[..., 0] > 0).long()
 
 
-def measure(env_id: str, policy) -> dict:
+def measure(env_id: str, policy, lookahead: int = 10) -> dict:
     spec = env_spec(env_id)
     data = collect_transitions(env_id, heuristic(env_id), 1500, 0.3, 1, True)
     half_range = (spec.obs_high - spec.obs_low) / 2
-    return identifiability(ORACLES[env_id](), policy, data, 10, half_range, spec.obs_names, 0.2)
+    return identifiability(ORACLES[env_id](), policy, data, lookahead, half_range, spec.obs_names, 0.2)
 
 
 def test_cartpole_dynamics_cannot_pin_down_the_carts_offset():
@@ -58,3 +58,18 @@ def test_every_channel_of_the_other_envs_is_pinned_down(env_id):
     assert found["identifiability/ambiguous_channels"] == []
     residuals = [v for k, v in found.items() if k.startswith("identifiability/offset_residual_")]
     assert len(residuals) == len(env_spec(env_id).obs_names) and np.min(residuals) > AMBIGUOUS
+
+
+def test_acrobots_ten_step_targets_are_flagged_unstable_and_one_step_targets_are_not(caplog):
+    """Acrobot's double pendulum magnifies a start's error by thousands over 10 steps (2 s), by a few
+    over one; MountainCar's valley keeps it near 1: only the first is flagged, and the log says why."""
+    with caplog.at_level(logging.WARNING, logger="gsrl.identifiability"):
+        acrobot = measure("Acrobot-v1", heuristic("Acrobot-v1"))
+    assert acrobot["identifiability/rollout_growth_p99"] > 10 * UNSTABLE_GROWTH
+    assert acrobot["identifiability/unstable_rollout"] and "unstable" in caplog.text
+    one_step = measure("Acrobot-v1", heuristic("Acrobot-v1"), lookahead=1)
+    assert one_step["identifiability/rollout_growth_p99"] < UNSTABLE_GROWTH / 5
+    assert not one_step["identifiability/unstable_rollout"]
+    valley = measure("MountainCar-v0", heuristic("MountainCar-v0"))
+    assert 0.5 < valley["identifiability/rollout_growth_median"] < 2
+    assert not valley["identifiability/unstable_rollout"]
