@@ -128,29 +128,28 @@ def test_robust_preset_is_the_schemas_defaults(compose_cfg):
     assert settings_from(compose_cfg().adaptation) == AdaptationSettings()
 
 
-def test_the_env_chooses_the_scale_free_delta_and_the_command_line_wins(compose_cfg):
-    """robust's scale_free_delta is the env's (CartPole: quadratic, MountainCar: 0.02); an override wins."""
-    assert settings_from(compose_cfg("env=cartpole").adaptation).scale_free_delta == 1000.0
-    assert settings_from(compose_cfg("env=mountain_car").adaptation).scale_free_delta == 0.02
-    override = compose_cfg("env=cartpole", "adaptation.scale_free_delta=0.5")
-    assert settings_from(override.adaptation).scale_free_delta == 0.5
+ENV_CHOSEN = {"scale_free_delta": 0.5, "rank_input": True, "gradient_steps": 3}  # key: an override
 
 
-def test_the_env_chooses_rank_input_and_the_command_line_wins(compose_cfg):
-    """robust's rank_input is the env's (CartPole: off, MountainCar: on); an override wins."""
-    assert settings_from(compose_cfg("env=cartpole").adaptation).rank_input is False
-    assert settings_from(compose_cfg("env=mountain_car").adaptation).rank_input is True
-    override = compose_cfg("env=cartpole", "adaptation.rank_input=true")
-    assert settings_from(override.adaptation).rank_input is True
+@pytest.mark.parametrize("key", sorted(ENV_CHOSEN))
+@pytest.mark.parametrize("env", ["mountain_car", "cartpole", "acrobot", "pendulum"])
+def test_the_env_chooses_its_adaptation_keys_and_the_command_line_wins(compose_cfg, env, key):
+    """robust's env-chosen keys come from conf/env/<env>.yaml, so env=X alone picks them; an
+    override on the command line wins."""
+    own = OmegaConf.load(CONF / "env" / f"{env}.yaml")[key]
+    assert getattr(settings_from(compose_cfg(f"env={env}").adaptation), key) == own
+    override = compose_cfg(f"env={env}", f"adaptation.{key}={ENV_CHOSEN[key]}")
+    assert getattr(settings_from(override.adaptation), key) == ENV_CHOSEN[key]
 
 
-def test_the_env_chooses_gradient_steps_and_the_command_line_wins(compose_cfg):
-    """robust's updates per env step are the env's (MountainCar: 2, CartPole: 1); an override wins;
-    the paper preset keeps one."""
-    assert settings_from(compose_cfg("env=mountain_car").adaptation).gradient_steps == 2
-    assert settings_from(compose_cfg("env=cartpole").adaptation).gradient_steps == 1
-    override = compose_cfg("env=mountain_car", "adaptation.gradient_steps=3")
-    assert settings_from(override.adaptation).gradient_steps == 3
+def test_the_envs_differ_where_measured_and_the_paper_keeps_one_update(compose_cfg):
+    """The values the benchmarks chose: CartPole quadratic and without CDF features, MountainCar two
+    updates per env step; the paper preset keeps its one."""
+    cartpole, valley = (
+        settings_from(compose_cfg(f"env={e}").adaptation) for e in ("cartpole", "mountain_car")
+    )
+    assert (cartpole.scale_free_delta, cartpole.rank_input, cartpole.gradient_steps) == (1000.0, False, 1)
+    assert (valley.scale_free_delta, valley.rank_input, valley.gradient_steps) == (0.02, True, 2)
     assert settings_from(compose_cfg("adaptation=paper").adaptation).gradient_steps == 1
 
 
