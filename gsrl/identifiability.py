@@ -9,8 +9,9 @@ Both figures use only f, π and transitions from before the change (no reward, n
 the new encoding), so a run can say in its summary where it cannot work, and why.
 
 A third says whether f's λ-step targets are stable: how much its rollout magnifies a small error of
-the start. Acrobot's magnifies it ×2,300 at λ = 10 (99th percentile; MountainCar ×2, CartPole ×3):
-there even the right translator drifts off, because its residual error, magnified, drives the fit.
+the start. Acrobot's magnifies it ×128 at λ = 3 and ×2,300 at λ = 10 (99th percentile; MountainCar
+×2, CartPole ×3 at λ = 10): there even the right translator drifted off (at λ = 3, not at λ = 1),
+because its residual error, magnified, drives the fit (benchmarks/README.md, "Acrobot").
 """
 
 from __future__ import annotations
