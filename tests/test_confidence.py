@@ -14,7 +14,7 @@ from gsrl.confidence import Confidence
 from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 
-# heuristic π + oracle, λ = 10, seed 0: recovered from 500 steps, declared at 1750 (2026-12-18, two updates per step)
+# heuristic π + oracle, λ = 10, seed 0: recovered from 500 steps, declared at 1750 (2026-12-18, 2 updates)
 DECLARES = [*FAST, "steps=2500", "eval_every=250", "stop=declared"]
 
 
