@@ -34,7 +34,9 @@ from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
-FIT_SLACK, FIT_FLOOR = 3.0, 0.05  # fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR
+# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (0.05 until 2026-12-18: warped sensors were
+# declared wrongly at residuals of 0.02-0.05; benchmarks/README.md, "Without ground truth")
+FIT_SLACK, FIT_FLOOR = 3.0, 0.02
 ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
 DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this are distinct
 STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation

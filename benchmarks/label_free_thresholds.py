@@ -1,0 +1,55 @@
+"""The label-free declaration under other thresholds, re-derived from logged runs (no rerun needed).
+
+    python benchmarks/label_free_thresholds.py 'LABEL=DIR[,DIR...]' ... [--floors 0.05 0.02]
+
+Each evaluation's declaration is recomputed by benchmarks/label_free.py's rule from the logged
+``label_free/*`` signals, once per ``FIT_FLOOR`` given (the other constants as in gsrl.confidence):
+per group of dirs, the declaring evaluations and the wrong ones, the runs with a wrong declaration,
+and the recovered runs declared at the end (recall).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import label_free as lf
+
+from gsrl.report import job_dirs, read_job
+
+
+def finished_jobs(dirs: list[str]) -> list:
+    """Every finished job under the dirs: Hydra sweeps and ``gsrl.bench`` outputs alike."""
+    jobs = [read_job(d) for s in dirs for d in job_dirs(Path(s))]
+    jobs += [j for s in dirs for j in lf.bench_jobs(Path(s))]
+    return [j for j in jobs if j.summary is not None and j.summary.get("status") == "finished"]
+
+
+def group_cells(jobs: list) -> str:
+    """Declared (wrong) evaluations, runs with a wrong declaration, recall: one table's cells."""
+    runs = [lf.run_figures(j) for j in jobs]
+    recovered = [r for r in runs if r["recovered_at_end"]]
+    declared, wrong = sum(r["declared"] for r in runs), sum(r["wrong"] for r in runs)
+    wrong_runs = sum(r["wrong"] > 0 for r in runs)
+    recall = sum(r["declared_at_end"] for r in recovered)
+    return f"{declared} ({wrong}) | {wrong_runs}/{len(runs)} | {recall}/{len(recovered)}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("groups", nargs="+", help="LABEL=DIR[,DIR...]")
+    parser.add_argument("--floors", nargs="+", type=float, default=[0.05, 0.02])
+    args = parser.parse_args()
+    groups = {g.split("=", 1)[0]: finished_jobs(g.split("=", 1)[1].split(",")) for g in args.groups}
+    header = " | ".join(f"FIT_FLOOR {f}: declared (wrong) | runs wrong | recall" for f in args.floors)
+    print(f"| group | {header} |\n|---|" + "---|---|---|" * len(args.floors))
+    for label, jobs in groups.items():
+        cells = []
+        for floor in args.floors:
+            lf.FIT_FLOOR = floor
+            cells.append(group_cells(jobs))
+        print(f"| {label} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
