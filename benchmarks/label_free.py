@@ -87,11 +87,16 @@ def bench_jobs(out: Path) -> list[Job]:
     ]
 
 
-def main(sweeps: list[str]) -> str:
-    """Print and return the table over every finished job of the sweeps."""
+def finished_jobs(sweeps: list[str]) -> list[Job]:
+    """Every finished job under the dirs: Hydra sweeps and ``gsrl.bench`` outputs alike."""
     jobs = [read_job(d) for sweep in sweeps for d in job_dirs(Path(sweep))]
     jobs += [j for sweep in sweeps for j in bench_jobs(Path(sweep))]
-    jobs = [j for j in jobs if j.summary is not None and j.summary.get("status") == "finished"]
+    return [j for j in jobs if j.summary is not None and j.summary.get("status") == "finished"]
+
+
+def main(sweeps: list[str]) -> str:
+    """Print and return the table over every finished job of the sweeps."""
+    jobs = finished_jobs(sweeps)
     rows = [
         configuration_row(label, [run_figures(j) for j in group])
         for label, group in configurations(jobs).items()

@@ -11,18 +11,8 @@ and the recovered runs declared at the end (recall).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import label_free as lf
-
-from gsrl.report import job_dirs, read_job
-
-
-def finished_jobs(dirs: list[str]) -> list:
-    """Every finished job under the dirs: Hydra sweeps and ``gsrl.bench`` outputs alike."""
-    jobs = [read_job(d) for s in dirs for d in job_dirs(Path(s))]
-    jobs += [j for s in dirs for j in lf.bench_jobs(Path(s))]
-    return [j for j in jobs if j.summary is not None and j.summary.get("status") == "finished"]
 
 
 def group_cells(jobs: list) -> str:
@@ -40,7 +30,7 @@ def main() -> None:
     parser.add_argument("groups", nargs="+", help="LABEL=DIR[,DIR...]")
     parser.add_argument("--floors", nargs="+", type=float, default=[0.05, 0.02])
     args = parser.parse_args()
-    groups = {g.split("=", 1)[0]: finished_jobs(g.split("=", 1)[1].split(",")) for g in args.groups}
+    groups = {g.split("=", 1)[0]: lf.finished_jobs(g.split("=", 1)[1].split(",")) for g in args.groups}
     header = " | ".join(f"FIT_FLOOR {f}: declared (wrong) | runs wrong | recall" for f in args.floors)
     print(f"| group | {header} |\n|---|" + "---|---|---|" * len(args.floors))
     for label, jobs in groups.items():

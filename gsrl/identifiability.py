@@ -35,12 +35,11 @@ UNSTABLE_GROWTH = 100.0  # 99th-percentile growth above this: f's λ-step target
 
 @torch.no_grad()
 def offset_residuals(
-    f: ForwardModel, start: torch.Tensor, actions: torch.Tensor, half_range: torch.Tensor
+    f: ForwardModel, start: torch.Tensor, actions: torch.Tensor, base: torch.Tensor, half_range: torch.Tensor
 ) -> np.ndarray:
     """Per old channel i, how far f's λ-step rollout from o + δ·e_i departs from the rollout from o
-    shifted by δ·e_i (RMS over steps and starts, normalised old units, per unit of δ): 0 when the
-    dynamics are blind to the channel's offset."""
-    base = rollout(f, start, actions)
+    (``base``) shifted by δ·e_i (RMS over steps and starts, normalised old units, per unit of δ): 0
+    when the dynamics are blind to the channel's offset."""
     residuals = []
     for i in range(start.shape[1]):
         shift = torch.zeros_like(half_range)
@@ -52,13 +51,14 @@ def offset_residuals(
 
 @torch.no_grad()
 def rollout_growth(
-    f: ForwardModel, start: torch.Tensor, actions: torch.Tensor, half_range: torch.Tensor
+    f: ForwardModel, start: torch.Tensor, actions: torch.Tensor, base: torch.Tensor, half_range: torch.Tensor
 ) -> np.ndarray:
-    """Per window, the factor by which f's λ-step rollout magnifies a small random error of its start
-    (normalised old units, seeded directions): how sensitive the loop's targets are to μ(o⁺_s)."""
+    """Per window, the factor by which f's λ-step rollout (from o: ``base``) magnifies a small random
+    error of its start (normalised old units, seeded directions): how sensitive the loop's targets
+    are to μ(o⁺_s)."""
     directions = torch.randn(start.shape, generator=torch.Generator().manual_seed(0))
     error = GROWTH_PROBE * directions / directions.norm(dim=1, keepdim=True)
-    base, moved = rollout(f, start, actions), rollout(f, start + error * half_range, actions)
+    moved = rollout(f, start + error * half_range, actions)
     return (((moved[:, -1] - base[:, -1]) / half_range).norm(dim=1) / GROWTH_PROBE).numpy()
 
 
@@ -94,14 +94,14 @@ def identifiability(
     """Summary entries: each channel's offset residual and π's sensitivity to it, the channels the
     dynamics cannot pin down, those of them π depends on (where recovery can fail), and how much f's
     λ-step rollout magnifies a start's error (where the targets are unstable)."""
-    start, actions, _ = lookahead_windows(data, lookahead)
+    windows, acts, _ = lookahead_windows(data, lookahead)
+    start, actions = torch.as_tensor(windows, dtype=torch.float32), torch.as_tensor(acts)
     scale = torch.as_tensor(half_range, dtype=torch.float32)
     obs = torch.as_tensor(data.obs, dtype=torch.float32)
-    residuals = offset_residuals(
-        f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions), scale
-    )
+    base = rollout(f, start, actions)  # from the true starts: both probes compare against it
+    residuals = offset_residuals(f, start, actions, base, scale)
     sensitivity = policy_sensitivity(policy, obs, scale, tolerance)
-    growth = rollout_growth(f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions), scale)
+    growth = rollout_growth(f, start, actions, base, scale)
     median, p99 = (float(q) for q in np.quantile(growth, [0.5, 0.99]))
     if p99 > UNSTABLE_GROWTH:
         log.warning(
