@@ -24,6 +24,8 @@ from gsrl.checkpoint import env_state, load_env_state
 from gsrl.confidence import Confidence, forward_model_floor
 from gsrl.config import build
 from gsrl.consistency import (
+    MIN_VAR,
+    SPREAD_FLOOR,
     Loss,
     LossSettings,
     Pairs,
@@ -46,6 +48,8 @@ from gsrl.translator import Translator, translator_for
 from gsrl.windows import WindowBuffer, WindowCollector
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
+SPREAD_EVERY = 250  # env steps between measurements of each member's spread over the buffer
+SPREAD_WINDOWS = 512  # buffered starts each measurement translates
 
 
 class Diverged(RuntimeError):
@@ -75,6 +79,9 @@ class GSRL:
         )
         self.budget = steps
         self.rng = np.random.default_rng(seed)
+        # the spread measurements' own draws: the loop's stay those of a run without them
+        self.spread_rng = np.random.default_rng([seed, SPREAD_WINDOWS])
+        self.least_var: torch.Tensor | float = MIN_VAR  # (P, d) once measured (measure_spread)
         self.action_space = env.action_space
         env.action_space.seed(seed)
         self.target_mu = None  # μ̄ of the stored targets, hard-copied every target_update_every steps
@@ -136,6 +143,16 @@ class GSRL:
             self.flush()
             if self.buffer.size >= self.s.learning_starts:
                 self.train(self.s.gradient_steps)
+        if self.env_steps % SPREAD_EVERY == 0 and self.buffer.size > 0:
+            self.measure_spread()
+
+    @torch.no_grad()
+    def measure_spread(self) -> None:
+        """Each member's variance of translations over a draw of the buffer's starts; its
+        SPREAD_FLOOR² share is the least a batch's spread counts for (gsrl.consistency.SPREAD_FLOOR)."""
+        idx = self.spread_rng.integers(0, self.buffer.size, SPREAD_WINDOWS)
+        y = self.translator.encode(torch.from_numpy(self.buffer.start[idx]))  # (P, N, d)
+        self.least_var = (SPREAD_FLOOR**2 * y.var(1)).clamp_min(MIN_VAR)
 
     def flush(self) -> None:
         """Move completed windows into the buffer: one o⁺-statistics update, and with stored targets
@@ -167,8 +184,8 @@ class GSRL:
     def loss_and_gradients(self, pairs: Pairs) -> Loss:
         """Equation 9 on ``pairs`` for every member, its gradient set on the translator's ``.grad``."""
         if self.target_mu is None:
-            return attached_loss(self.translator, self.forward_model, pairs, self.loss)
-        return stored_loss(self.translator, pairs, self.loss)
+            return attached_loss(self.translator, self.forward_model, pairs, self.loss, self.least_var)
+        return stored_loss(self.translator, pairs, self.loss, self.least_var)
 
     def update(self) -> None:
         """One gradient step of equation 9 on sampled target pairs, all members at once."""
@@ -184,8 +201,9 @@ class GSRL:
         self.updates += 1
         self.population.follow()
         if self.s.scale_free_selection:
+            translations = loss.translations.transpose(1, 2)
             total = scale_free_score(
-                loss.per_dim, loss.translations.transpose(1, 2), loss.reconstruction, self.loss.beta
+                loss.per_dim, translations, loss.reconstruction, self.loss.beta, self.least_var
             )
         self.population.select(total)
         self.last_losses = {
@@ -205,6 +223,8 @@ class GSRL:
                 "buffer": vars(self.buffer),
                 "collector": self.collector.state_dict(),
                 "rng": self.rng.bit_generator.state,
+                "spread_rng": self.spread_rng.bit_generator.state,
+                "least_var": self.least_var,
                 "updates": self.updates,
                 "last_losses": self.last_losses,
             }
@@ -225,6 +245,8 @@ class GSRL:
                 setattr(self.buffer, key, value)
         self.collector.load_state_dict(state["collector"])
         self.rng.bit_generator.state = state["rng"]
+        self.spread_rng.bit_generator.state = state["spread_rng"]
+        self.least_var = state["least_var"]
         self.updates, self.last_losses = state["updates"], state["last_losses"]
 
 

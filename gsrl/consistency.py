@@ -69,23 +69,37 @@ def pair_columns(k: np.ndarray, horizon: int) -> torch.Tensor:
     return torch.from_numpy((np.arange(len(k))[:, None] * horizon + k).reshape(-1))
 
 
+MIN_VAR = 1e-6  # the least variance any spread is divided by, before the buffer's was measured
+# The share of a member's spread over the buffer (gsrl.adaptation.GSRL.measure_spread) below which a
+# batch's spread does not go: 16 windows can all sit at one state (Pendulum balanced: 61 % of its
+# buffer by 4,000 steps, batch spreads 0.0003-0.016 against the buffer's 0.34-0.56), and dividing by
+# such a spread blew one update's gradient up and the fit with it (benchmarks/README.md, "Pendulum: a
+# spread floor"). Between collapses the narrowest of 50 batches spread 0.03-0.2.
+SPREAD_FLOOR = 0.1
+
+
 def scale_free_score(
-    per_dim: torch.Tensor, translations: torch.Tensor, rec: torch.Tensor, beta: float
+    per_dim: torch.Tensor,
+    translations: torch.Tensor,
+    rec: torch.Tensor,
+    beta: float,
+    least_var: torch.Tensor | float = MIN_VAR,
 ) -> torch.Tensor:
     """Members' selection score: translation loss per dimension over the spread of the member's own
-    translations (P, B, d), plus β × reconstruction. A translator that shrinks its outputs toward a
-    fixed point of f looks consistent under the raw loss; this score does not reward the shrinking."""
-    spread = translations.var(1).clamp_min(1e-6)  # (P, d) over the batch
+    translations (P, B, d) (at least ``least_var`` (P, d)), plus β × reconstruction. A translator that
+    shrinks its outputs toward a fixed point of f looks consistent under the raw loss; this score
+    does not reward the shrinking."""
+    spread = translations.var(1).clamp_min(least_var)  # (P, d) over the batch
     return (per_dim / spread).mean(1) + beta * rec
 
 
 def scale_free_gradients(
-    y: torch.Tensor, residual: torch.Tensor, delta: float
+    y: torch.Tensor, residual: torch.Tensor, delta: float, least_var: torch.Tensor | float = MIN_VAR
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """∂/∂y of the scale-free loss, mean Huber_δ((y − ô)/σ) with σ each dimension's spread (standard
-    deviation) of the member's own translations y (P, d, B) over the batch, ``residual`` = y − ô:
-    the residual's part (P, d, B), which the target's gradient mirrors, and the whole gradient, which
-    adds the spread's part.
+    deviation) of the member's own translations y (P, d, B) over the batch (σ² at least ``least_var``
+    (P, d), where it has no gradient), ``residual`` = y − ô: the residual's part (P, d, B), which the
+    target's gradient mirrors, and the whole gradient, which adds the spread's part.
 
     Why divided by σ: near the valley floor MountainCar is nearly linear, so f(α·x) ≈ α·f(x) and the
     raw loss falls as μ shrinks toward the floor (the selected member's gain drifted from 0.93 to 0.3
@@ -95,25 +109,31 @@ def scale_free_gradients(
     with a bounded force, and since the threshold scales with σ, inflating μ gains nothing either
     (benchmarks/README.md, "A robust scale-free loss")."""
     var = y.var(2, keepdim=True)
-    sigma = var.clamp_min(1e-6).sqrt()
+    floor = least_var.unsqueeze(-1) if isinstance(least_var, torch.Tensor) else least_var
+    sigma = var.clamp_min(floor).sqrt()
     u = residual / sigma
     psi = u.clamp(-delta, delta) / (sigma * y[0].numel())  # ∂loss/∂residual
-    d_sigma = (psi * u).sum(2, keepdim=True) * (var > 1e-6)  # −∂loss/∂σ
+    d_sigma = (psi * u).sum(2, keepdim=True) * (var > floor)  # −∂loss/∂σ
     grad = psi - d_sigma * (y - y.mean(2, keepdim=True)) / ((y.shape[2] - 1) * sigma)
     return psi, grad
 
 
 def pair_loss(
-    tr: Translator, y: torch.Tensor, obs_columns: torch.Tensor, target: torch.Tensor, s: LossSettings
+    tr: Translator,
+    y: torch.Tensor,
+    obs_columns: torch.Tensor,
+    target: torch.Tensor,
+    s: LossSettings,
+    least_var: torch.Tensor | float = MIN_VAR,
 ) -> tuple[Loss, torch.Tensor, torch.Tensor]:
     """Equation 9 on the pairs' translations y (P, d, B) against targets (P, B, d), with the decoder's
     weight gradients set: the loss, ∂loss/∂y, and the residual's part of it (what the target's
-    gradient mirrors, with the opposite sign)."""
+    gradient mirrors, with the opposite sign); the scale-free spreads are at least ``least_var``."""
     target_columns = target.transpose(1, 2)  # (P, d, B)
     delta = s.huber_delta
     per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
     if s.scale_free:
-        grad_target_y, grad_y = scale_free_gradients(y, y - target_columns, s.scale_free_delta)
+        grad_target_y, grad_y = scale_free_gradients(y, y - target_columns, s.scale_free_delta, least_var)
     else:
         grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
         grad_target_y = grad_y
@@ -158,9 +178,12 @@ def through_rollout(
 
 
 @torch.no_grad()
-def attached_loss(tr: Translator, f: ForwardModel, pairs: Pairs, s: LossSettings) -> Loss:
+def attached_loss(
+    tr: Translator, f: ForwardModel, pairs: Pairs, s: LossSettings, least_var: torch.Tensor | float = MIN_VAR
+) -> Loss:
     """``targets=attached``: starts and pairs in one forward pass of μ, the targets rolled out from
-    μ(o⁺_s) with autograd, and the gradient through both ends of the residual."""
+    μ(o⁺_s) with autograd, and the gradient through both ends of the residual (spreads at least
+    ``least_var``, as in :func:`pair_loss`)."""
     windows = len(pairs.start)
     rows = torch.cat([torch.from_numpy(pairs.start), torch.from_numpy(pairs.obs_plus)])
     columns = tr.standardise(rows).T.contiguous()  # (d⁺, W + B); contiguous: 1.7x faster backward
@@ -170,19 +193,21 @@ def attached_loss(tr: Translator, f: ForwardModel, pairs: Pairs, s: LossSettings
     with torch.enable_grad():
         preds = window_rollouts(f, x0, pairs.actions, pairs.k)
     target = gather_targets(tr, preds.detach(), pairs.k)
-    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[:, windows:], target, s)
+    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[:, windows:], target, s, least_var)
     grad_starts = through_rollout(tr, preds, x0, grad_target_y, pairs.k)
     tr.mu.backward_columns(columns, hidden, torch.cat([grad_starts, grad_y], 2))
     return loss
 
 
 @torch.no_grad()
-def stored_loss(tr: Translator, pairs: Pairs, s: LossSettings) -> Loss:
+def stored_loss(
+    tr: Translator, pairs: Pairs, s: LossSettings, least_var: torch.Tensor | float = MIN_VAR
+) -> Loss:
     """``targets=stored``: the pairs' targets are the constants stored with their windows."""
     columns = tr.standardise(torch.from_numpy(pairs.obs_plus)).T.contiguous()
     y, hidden = tr.mu.forward_columns(columns)
     target = torch.from_numpy(pairs.stored).transpose(0, 1)  # (P, B, d)
-    loss, grad_y, _ = pair_loss(tr, y, columns, target, s)
+    loss, grad_y, _ = pair_loss(tr, y, columns, target, s, least_var)
     tr.mu.backward_columns(columns, hidden, grad_y)
     return loss
 

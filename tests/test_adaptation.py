@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from gsrl import adaptation
 from gsrl.adaptation import GSRL, Diverged
 from gsrl.consistency import insertion_targets
 from gsrl.dynamics import MountainCarOracle
@@ -202,3 +203,17 @@ def test_non_finite_loss_raises_diverged():
         agent.translator.mu.w2.fill_(float("nan"))
     with pytest.raises(Diverged, match="non-finite loss"):
         agent.update()
+
+
+def test_the_spread_floor_is_a_share_of_each_members_spread_over_the_buffer():
+    """measure_spread: SPREAD_FLOOR² × each member's variance of translations of buffered starts (a
+    draw of them), from its own generator: the loop's draws stay those of a run without it."""
+    agent = make_agent("swap_scale", population=3, learning_starts=10_000)
+    for _ in range(100):
+        agent.step()
+    state = agent.rng.bit_generator.state
+    agent.measure_spread()
+    assert agent.rng.bit_generator.state == state
+    starts = torch.from_numpy(agent.buffer.start[: agent.buffer.size])
+    spread = agent.translator.encode(starts).var(1)  # (P, d) over every start
+    torch.testing.assert_close(agent.least_var, adaptation.SPREAD_FLOOR**2 * spread, rtol=0.3, atol=0)

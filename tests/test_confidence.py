@@ -14,8 +14,9 @@ from gsrl.confidence import Confidence
 from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 
-# heuristic π + oracle, λ = 10, seed 0: recovered from 500 steps, declared at 1750 (2026-12-18, 2 updates)
-DECLARES = [*FAST, "steps=2500", "eval_every=250", "stop=declared"]
+# heuristic π + oracle, λ = 10, seed 0: recovered from 500 steps, declared at 2750 (2026-12-18, with
+# the spread floor; 1750 before it, when a budget of 2500 was enough)
+DECLARES = [*FAST, "steps=3000", "eval_every=250", "stop=declared"]
 
 
 def label_free_rows(out) -> list[dict]:
@@ -58,7 +59,7 @@ def test_stop_declared_ends_the_run_at_the_first_declaring_evaluation(judged_twi
     root, summary, _ = judged_twice
     rows = label_free_rows(root / "a")
     first = next(i for i, r in enumerate(rows) if r["label_free/declared"] == "True")
-    assert summary["env_steps"] == summary["declared_at"] == 250 * first < 2500
+    assert summary["env_steps"] == summary["declared_at"] == 250 * first < 3000
     assert summary["declared_recovered"] is True and summary["status"] == "finished"
     assert summary["recovered_at_end"] is True  # the ground truth agrees here
     on_disk = json.loads((root / "a" / "summary.json").read_text())

@@ -10,6 +10,7 @@ from test_adaptation import make_agent
 
 from gsrl.adaptation import GSRL
 from gsrl.consistency import (
+    MIN_VAR,
     Pairs,
     gather_targets,
     insertion_targets,
@@ -103,8 +104,9 @@ def autograd_loss(agent: GSRL, pairs: Pairs) -> torch.Tensor:
         target = tr.to_normalised(preds[:, rows, torch.from_numpy(pairs.k).reshape(-1)])
     y = tr.encode(obs_plus)
     huber = torch.nn.functional.huber_loss
-    if s.scale_free_loss:  # Huber of the residual in units of each dimension's spread of y
-        u = (y - target) / y.var(1, keepdim=True).clamp_min(1e-6).sqrt()
+    if s.scale_free_loss:  # Huber of the residual in units of each dimension's spread of y, floored
+        least = agent.least_var.unsqueeze(1) if isinstance(agent.least_var, torch.Tensor) else MIN_VAR
+        u = (y - target) / y.var(1, keepdim=True).clamp_min(least).sqrt()
         trans = huber(u, torch.zeros_like(u), delta=s.scale_free_delta, reduction="none").mean((1, 2))
     else:
         trans = huber(y, target, delta=s.huber_delta, reduction="none").mean((1, 2))
@@ -145,6 +147,47 @@ def test_written_out_gradient_equals_autograd_of_equation_9(settings):
         )
     for p, g in zip(params, want, strict=True):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+def test_written_out_gradient_equals_autograd_where_the_spread_floor_binds():
+    """Where a batch's spread is below the floor, σ is the floor and carries no gradient; elsewhere
+    the batch's own: the written-out gradient is autograd's of that definition, entry by entry."""
+    agent = filled(scale_free_loss=True)
+    pairs = agent.sample()
+    y = agent.translator.encode(torch.from_numpy(pairs.obs_plus))  # (P, B, d)
+    agent.least_var = y.var(1).detach() * torch.tensor([[4.0, 0.25], [0.25, 4.0], [4.0, 4.0]])
+    params = list(agent.translator.parameters())
+    autograd_loss(agent, pairs).sum().backward()
+    want = [p.grad.clone() for p in params]
+    for p in params:
+        p.grad = None
+    agent.loss_and_gradients(pairs)
+    for p, g in zip(params, want, strict=True):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+def test_a_batch_at_one_state_pulls_no_harder_than_an_ordinary_one():
+    """Divided by a batch's own spread, a batch whose pairs all sit at one state (a balanced pendulum)
+    pulls μ tens of times harder than an ordinary batch; floored at a share of the spread over the
+    buffer (``measure_spread``) it pulls about as hard."""
+    agent = filled(scale_free_loss=True)
+    agent.measure_spread()
+    floor = agent.least_var
+    pairs = agent.sample()
+    fields = (pairs.start, pairs.actions, pairs.k, pairs.obs_plus)
+    one = Pairs(*(np.repeat(a[:1], len(a), 0) for a in fields), None)  # every pair the first one
+
+    def pull(p: Pairs, least_var: torch.Tensor | float) -> float:
+        agent.least_var = least_var
+        for q in agent.translator.parameters():
+            q.grad = None
+        agent.loss_and_gradients(p)
+        return float(sum(q.grad.square().sum() for q in agent.translator.mu.parameters()).sqrt())
+
+    ordinary = pull(pairs, floor)
+    assert pull(pairs, MIN_VAR) == ordinary  # an ordinary batch is above the floor
+    assert pull(one, MIN_VAR) > 20 * ordinary
+    assert pull(one, floor) < 5 * ordinary
 
 
 def test_an_update_moves_the_weights_as_autograd_and_adam_would():
