@@ -44,8 +44,11 @@ def make_env(
 
 def training_env(env_cfg: Any, perturbation: ObsFn) -> gym.Env:
     """The env every method trains on after the change: g⁺ with the ``env`` config's full-state
-    resets and episode limit (evaluation keeps gymnasium's own initialisation)."""
-    return make_env(env_cfg.id, perturbation, env_cfg.full_state_init, env_cfg.max_episode_steps)
+    resets and its episodes cut at ``adaptation_episode_steps`` (null: ``max_episode_steps``, what
+    evaluation uses; evaluation also keeps gymnasium's own initialisation)."""
+    cut = env_cfg.get("adaptation_episode_steps")
+    limit = env_cfg.max_episode_steps if cut is None else cut
+    return make_env(env_cfg.id, perturbation, env_cfg.full_state_init, limit)
 
 
 def old_observation(env: gym.Env) -> np.ndarray:

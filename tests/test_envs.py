@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsrl.envs import make_env, old_observation
+from gsrl.envs import make_env, old_observation, training_env
 from gsrl.errors import ConfigError
 from gsrl.perturbations import Linear
 from gsrl.specs import env_spec
@@ -49,6 +49,29 @@ def test_full_state_init_is_reproducible_by_seed():
     a, b = make_env(ENV, full_state_init=True), make_env(ENV, full_state_init=True)
     np.testing.assert_array_equal(a.reset(seed=11)[0], b.reset(seed=11)[0])
     assert not np.array_equal(a.reset(seed=11)[0], a.reset(seed=12)[0])
+
+
+def episode_length(env, action) -> int:
+    """Steps until the episode ends under a constant action (at most 1,000)."""
+    env.reset(seed=0)
+    length, done = 0, False
+    while not done and length < 1000:
+        _, _, terminated, truncated, _ = env.step(action)
+        done, length = terminated or truncated, length + 1
+    return length
+
+
+@pytest.mark.parametrize("env, cut, limit", [("pendulum", 50, 200), ("mountain_car", None, 200)])
+def test_the_env_the_loop_trains_in_cuts_episodes_at_the_envs_choice(compose_cfg, env, cut, limit):
+    """``env.adaptation_episode_steps`` cuts the training env's episodes (Pendulum: 50, more resets
+    over the state box); null keeps ``max_episode_steps``; evaluation's episodes keep the limit."""
+    cfg = compose_cfg(f"env={env}")
+    assert cfg.env.adaptation_episode_steps == cut
+    action = np.zeros(1, np.float32) if env == "pendulum" else 1  # MountainCar: noop stays in the valley
+    assert episode_length(
+        training_env(cfg.env, Linear(np.eye(len(env_spec(cfg.env.id).obs_low)))), action
+    ) == (cut or limit)
+    assert episode_length(make_env(cfg.env.id, max_episode_steps=cfg.env.max_episode_steps), action) == limit
 
 
 @pytest.mark.parametrize("limit, expected", [(None, 200), (30, 30)])
