@@ -81,7 +81,7 @@ class GSRL:
         self.rng = np.random.default_rng(seed)
         # the spread measurements' own draws: the loop's stay those of a run without them
         self.spread_rng = np.random.default_rng([seed, SPREAD_WINDOWS])
-        self.least_var: torch.Tensor | float = MIN_VAR  # (P, d) once measured (measure_spread)
+        self.least_var = torch.full((translator.members, translator.centre.shape[0]), MIN_VAR)  # (P, d)
         self.action_space = env.action_space
         env.action_space.seed(seed)
         self.target_mu = None  # μ̄ of the stored targets, hard-copied every target_update_every steps

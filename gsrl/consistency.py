@@ -109,7 +109,7 @@ def scale_free_gradients(
     with a bounded force, and since the threshold scales with σ, inflating μ gains nothing either
     (benchmarks/README.md, "A robust scale-free loss")."""
     var = y.var(2, keepdim=True)
-    floor = least_var.unsqueeze(-1) if isinstance(least_var, torch.Tensor) else least_var
+    floor = torch.as_tensor(least_var).unsqueeze(-1)  # (P, d, 1), or (1,) for a number
     sigma = var.clamp_min(floor).sqrt()
     u = residual / sigma
     psi = u.clamp(-delta, delta) / (sigma * y[0].numel())  # ∂loss/∂residual

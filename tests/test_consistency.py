@@ -105,8 +105,7 @@ def autograd_loss(agent: GSRL, pairs: Pairs) -> torch.Tensor:
     y = tr.encode(obs_plus)
     huber = torch.nn.functional.huber_loss
     if s.scale_free_loss:  # Huber of the residual in units of each dimension's spread of y, floored
-        least = agent.least_var.unsqueeze(1) if isinstance(agent.least_var, torch.Tensor) else MIN_VAR
-        u = (y - target) / y.var(1, keepdim=True).clamp_min(least).sqrt()
+        u = (y - target) / y.var(1, keepdim=True).clamp_min(agent.least_var.unsqueeze(1)).sqrt()
         trans = huber(u, torch.zeros_like(u), delta=s.scale_free_delta, reduction="none").mean((1, 2))
     else:
         trans = huber(y, target, delta=s.huber_delta, reduction="none").mean((1, 2))
