@@ -274,6 +274,7 @@ class GSRLRun(TranslatorRun):
             settings.population,
             settings.normalise_input,
             settings.rank_input,
+            settings.circle_outputs,
         )
         self.agent = GSRL(
             env,

@@ -230,6 +230,7 @@ class InverseDynamicsRun(Undeclared, TranslatorRun):
             1,
             settings.normalise_input,
             settings.rank_input,
+            settings.circle_outputs,
         )
         self.agent = InverseDynamicsAdaptation(
             env, policy, self.inverse_model, self.translator, settings, epsilon, cfg.beta, cfg.seed

@@ -51,6 +51,9 @@ class AdaptationSettings:
     # μ also reads each o⁺ channel's empirical CDF (blind to a monotone warp), and the even members
     # reconstruct it, fading out over the run (gsrl.translator.reconstruction_weights)
     rank_input: bool = True
+    # μ's outputs that encode one angle as (cos, sin) (the env spec's circle_pairs) sit on the unit
+    # circle, so μ cannot inflate them; robust.yaml takes the env's value
+    circle_outputs: bool = False
     huber_delta: float = 1.0
     selection_ema: float = 0.02  # weight of the newest loss in each member's running score
     scale_free_selection: bool = True  # score = translation loss / spread of the member's translations

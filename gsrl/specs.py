@@ -66,6 +66,7 @@ class EnvSpec:
     action_names: tuple[str, ...] = ()  # discrete actions' meanings (legends); () for continuous
     action_low: float = 0.0  # continuous actions: the colour scale of the policy maps
     action_high: float = 0.0
+    circle_pairs: tuple[tuple[int, int], ...] = ()  # old observation channels (cos, sin) of one angle
 
     def grid_points(self, points: int) -> int:
         """Points per state dim: about points² states in all, odd so the box centre is on the grid."""
@@ -130,6 +131,7 @@ SPECS: dict[str, EnvSpec] = {
         obs_high=np.array([1, 1, 1, 1, 4 * np.pi, 9 * np.pi]),
         obs_names=("cos_theta1", "sin_theta1", "cos_theta2", "sin_theta2", "theta1_dot", "theta2_dot"),
         action_names=("torque -1", "torque 0", "torque +1"),
+        circle_pairs=((0, 1), (2, 3)),
     ),
     # Continuous torque in [-2, 2]; θ̇ is clipped to ±8 by gymnasium.
     "Pendulum-v1": EnvSpec(
@@ -145,6 +147,7 @@ SPECS: dict[str, EnvSpec] = {
         obs_names=("cos_theta", "sin_theta", "theta_dot"),
         action_low=-2.0,
         action_high=2.0,
+        circle_pairs=((0, 1),),
     ),
 }
 

@@ -16,16 +16,33 @@ from torch import nn
 from gsrl.specs import EnvSpec
 
 
-class PopulationMLP(nn.Module):
-    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out)."""
+def circle_scale(raw: torch.Tensor, circles: torch.Tensor, dim: int) -> torch.Tensor:
+    """Each output's factor onto the unit circle: 1/‖(c, s)‖ on the (cos, sin) pairs ``circles``
+    (2, K) along ``dim``, 1 elsewhere (differentiable, for autograd's callers)."""
+    c, s = raw.index_select(dim, circles[0]), raw.index_select(dim, circles[1])
+    inv_r = (c * c + s * s).clamp_min(1e-12).rsqrt()
+    return torch.ones_like(raw).index_copy(dim, circles[0], inv_r).index_copy(dim, circles[1], inv_r)
 
-    def __init__(self, members: int, d_in: int, hidden: int, d_out: int):
+
+class PopulationMLP(nn.Module):
+    """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out).
+
+    With ``circles`` (2, K), the output pairs (cos, sin) it names are projected onto the unit circle:
+    an old observation that encodes an angle so cannot be inflated or shrunk by μ (Acrobot's f is
+    bounded, so an inflating μ won the scale-free loss; benchmarks/README.md)."""
+
+    def __init__(self, members: int, d_in: int, hidden: int, d_out: int, circles: torch.Tensor | None = None):
         super().__init__()
         self.w1 = nn.Parameter(torch.empty(members, d_in, hidden))
         self.b1 = nn.Parameter(torch.zeros(members, 1, hidden))
         self.w2 = nn.Parameter(torch.empty(members, hidden, d_out))
         self.b2 = nn.Parameter(torch.zeros(members, 1, d_out))
+        self.circles = circles if circles is not None and circles.numel() else None
         self.reset_members(torch.ones(members, dtype=torch.bool))
+
+    def on_circles(self, raw: torch.Tensor, dim: int) -> torch.Tensor:
+        """The raw outputs with their (cos, sin) pairs projected onto the unit circle."""
+        return raw if self.circles is None else raw * circle_scale(raw, self.circles, dim)
 
     @torch.no_grad()
     def reset_members(self, which: torch.Tensor) -> None:
@@ -45,7 +62,7 @@ class PopulationMLP(nn.Module):
         """x: (N, d_in) shared by all members, or (P, N, d_in) one batch per member."""
         x = self.per_member(x)
         h = torch.tanh(torch.baddbmm(self.b1, x, self.w1))
-        return torch.baddbmm(self.b2, h, self.w2)
+        return self.on_circles(torch.baddbmm(self.b2, h, self.w2), -1)
 
     def forward_columns(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The same function on column batches, x: (d_in, N) shared or (P, d_in, N), for training:
@@ -54,7 +71,23 @@ class PopulationMLP(nn.Module):
         With rows as columns, the matmuls of a 2-wide output layer and of its weight gradient run
         ~3x faster than in (P, N, d) (benchmarks/README.md, Throughput)."""
         h = torch.tanh(torch.baddbmm(self.b1.transpose(1, 2), self.w1.transpose(1, 2), self.per_member(x)))
-        return torch.baddbmm(self.b2.transpose(1, 2), self.w2.transpose(1, 2), h), h
+        return self.on_circles(self.raw_columns(h), 1), h
+
+    def raw_columns(self, h: torch.Tensor) -> torch.Tensor:
+        """The output layer before any projection onto circles, on columns (P, d_out, N)."""
+        return torch.baddbmm(self.b2.transpose(1, 2), self.w2.transpose(1, 2), h)
+
+    def through_circles(self, h: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
+        """∂loss/∂(raw output) from ∂loss/∂output on columns: on a pair, (g − u (u·g)) / ‖raw‖ with
+        u the projected pair (the raw outputs are recomputed from ``h``: 2-6 rows, cheap)."""
+        if self.circles is None:
+            return grad_out
+        raw = self.raw_columns(h)
+        scale = circle_scale(raw, self.circles, 1)
+        u, (cos, sin) = raw * scale, self.circles
+        along = (u * grad_out).index_select(1, cos) + (u * grad_out).index_select(1, sin)
+        dot = torch.zeros_like(raw).index_copy(1, cos, along).index_copy(1, sin, along)
+        return (grad_out - u * dot) * scale
 
     def backward_columns(
         self, x: torch.Tensor, h: torch.Tensor, grad_out: torch.Tensor, input_grad: bool = False
@@ -62,6 +95,7 @@ class PopulationMLP(nn.Module):
         """Set every weight's ``.grad`` from ∂loss/∂output (P, d_out, N) of :meth:`forward_columns`
         (written out: autograd's graph of these ~10 ops cost more than their arithmetic), and return
         ∂loss/∂x (P, d_in, N) if asked."""
+        grad_out = self.through_circles(h, grad_out)
         # contiguous: the fused Adam kernel misreads a transposed gradient (tested in test_adaptation)
         self.w2.grad = torch.bmm(grad_out, h.transpose(1, 2)).transpose(1, 2).contiguous()
         self.b2.grad = grad_out.sum(2).unsqueeze(1)
@@ -166,6 +200,7 @@ class Translator(nn.Module):
         members: int = 1,
         normalise_input: bool = True,
         rank_input: bool = False,
+        circle_pairs: tuple[tuple[int, int], ...] = (),
     ):
         super().__init__()
         old_dim = old_low.shape[0]
@@ -176,7 +211,11 @@ class Translator(nn.Module):
         self.register_buffer("centre", (old_high + old_low) / 2)
         self.register_buffer("half_range", (old_high - old_low) / 2)
         view = 2 * new_dim if rank_input else new_dim
-        self.mu = PopulationMLP(members, view, hidden, old_dim)
+        on_circle = [i for pair in circle_pairs for i in pair]
+        if not torch.equal(old_low[on_circle], -old_high[on_circle]) or (old_high[on_circle] != 1).any():
+            raise ValueError(f"circle_pairs={circle_pairs}: their old bounds must be [-1, 1]")
+        circles = torch.tensor(circle_pairs, dtype=torch.long).reshape(-1, 2).T
+        self.mu = PopulationMLP(members, view, hidden, old_dim, circles)
         self.mu_inv = PopulationMLP(members, old_dim, hidden, view)
         self.register_buffer("recon_weights", reconstruction_weights(members, new_dim, rank_input))
         self.new_dim = new_dim
@@ -227,14 +266,21 @@ class Translator(nn.Module):
         x = self.standardise(obs_plus)
         mu = self.mu if mu is None else mu
         h = torch.tanh(torch.addmm(mu.b1[member], x, mu.w1[member]))
-        return self.to_old(torch.addmm(mu.b2[member], h, mu.w2[member]))
+        return self.to_old(mu.on_circles(torch.addmm(mu.b2[member], h, mu.w2[member]), -1))
 
 
 def translator_for(
-    spec: EnvSpec, new_dim: int, hidden: int, members: int, normalise_input: bool, rank_input: bool
+    spec: EnvSpec,
+    new_dim: int,
+    hidden: int,
+    members: int,
+    normalise_input: bool,
+    rank_input: bool,
+    circle_outputs: bool = False,
 ) -> Translator:
     """μ and μ⁻¹ for the env's old observations, in the normalised units of its spec's old box
-    (finite even where gymnasium's own Box is not)."""
+    (finite even where gymnasium's own Box is not); with ``circle_outputs``, μ's (cos, sin) pairs
+    of the spec's ``circle_pairs`` on the unit circle."""
     return Translator(
         new_dim=new_dim,
         old_low=torch.as_tensor(spec.obs_low, dtype=torch.float32),
@@ -243,4 +289,5 @@ def translator_for(
         members=members,
         normalise_input=normalise_input,
         rank_input=rank_input,
+        circle_pairs=spec.circle_pairs if circle_outputs else (),
     )

@@ -36,12 +36,14 @@ def test_population_members_are_evaluated_independently():
         torch.testing.assert_close(out[p], ref)
 
 
+@pytest.mark.parametrize("circles", [None, torch.tensor([[1], [2]])])
 @pytest.mark.parametrize("shared", [True, False])
-def test_column_forward_and_written_out_backward_equal_autograd(shared):
+def test_column_forward_and_written_out_backward_equal_autograd(shared, circles):
     """forward_columns is forward on transposed batches, and backward_columns sets the weights'
-    gradients (and returns the input's) that autograd gives, for shared and per-member inputs."""
+    gradients (and returns the input's) that autograd gives, for shared and per-member inputs, with
+    and without a (cos, sin) pair projected onto the unit circle."""
     torch.manual_seed(3)
-    net = PopulationMLP(members=3, d_in=2, hidden=8, d_out=3)
+    net = PopulationMLP(members=3, d_in=2, hidden=8, d_out=3, circles=circles)
     with torch.no_grad():
         for p in net.parameters():
             p.add_(0.3 * torch.randn_like(p))  # non-zero biases, so that their gradients are exercised
@@ -57,6 +59,29 @@ def test_column_forward_and_written_out_backward_equal_autograd(shared):
         torch.testing.assert_close(p.grad, g)
     grad_x = grad_x.sum(0) if shared else grad_x
     torch.testing.assert_close(grad_x.transpose(-1, -2), x.grad)
+
+
+def test_circle_outputs_sit_on_the_unit_circle_and_leave_other_channels_alone():
+    """With circle_pairs, μ's (cos, sin) outputs have norm 1 on every path; other channels are the
+    raw output layer's."""
+    torch.manual_seed(5)
+    low, high = torch.tensor([-1.0, -1.0, -8.0]), torch.tensor([1.0, 1.0, 8.0])
+    tr = Translator(new_dim=4, old_low=low, old_high=high, hidden=16, members=3, circle_pairs=((0, 1),))
+    plain = Translator(new_dim=4, old_low=low, old_high=high, hidden=16, members=3)
+    plain.load_state_dict(tr.state_dict())
+    obs = 3 * torch.randn(50, 4)
+    out, raw = tr(obs), plain(obs)
+    torch.testing.assert_close(out[..., :2].norm(dim=-1), torch.ones(3, 50))
+    torch.testing.assert_close(out[..., :2], raw[..., :2] / raw[..., :2].norm(dim=-1, keepdim=True))
+    torch.testing.assert_close(out[..., 2], raw[..., 2])
+    torch.testing.assert_close(tr.translate(obs, 1), out[1])
+
+
+def test_circle_pairs_need_old_bounds_of_one():
+    """A (cos, sin) pair whose old bounds are not [-1, 1] cannot be on the unit circle in
+    normalised units: refused when μ is built."""
+    with pytest.raises(ValueError, match="circle_pairs"):
+        Translator(new_dim=2, old_low=LOW, old_high=HIGH, circle_pairs=((0, 1),))
 
 
 def test_gradient_of_one_member_touches_no_other():

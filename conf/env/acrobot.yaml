@@ -6,6 +6,7 @@ competent_return: -100     # a source policy the framework trains must reach thi
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 rank_input: false          # off, as on Pendulum (cos/sin channels); not measured in the loop here
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
+circle_outputs: true       # adaptation.circle_outputs here: μ's (cos, sin) pairs on the unit circle: bounded f let μ inflate them
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
   timesteps: 100000
   hyperparams:

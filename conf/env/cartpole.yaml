@@ -6,6 +6,7 @@ competent_return: 475     # a source policy the framework trains must reach this
 scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's large residuals are the signal
 rank_input: false          # off: it moved which cart offset the loop settles on (x is unpinned by the dynamics)
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
+circle_outputs: false      # adaptation.circle_outputs here: no angles (θ itself is a channel)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
   timesteps: 50000
   hyperparams:
