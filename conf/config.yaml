@@ -13,7 +13,7 @@ defaults:
   - experiment: null   # a preset of conf/experiment/ (paper figures, tuning), over everything above
 
 seed: 0            # seeds the adaptation run (translator init, exploration, env resets, sampling)
-lookahead: 10      # λ: forward-model steps per target (appendix A)
+lookahead: ${env.lookahead}   # λ: forward-model steps per target (appendix A); each env's own (10; Acrobot 3)
 beta: 1.0          # β: weight of the decoder's reconstruction loss (equation 9)
 steps: 10000       # adaptation budget in real env steps
 eval_every: 500    # env steps between evaluations

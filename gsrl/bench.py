@@ -118,7 +118,6 @@ def base_overrides(args: argparse.Namespace) -> list[str]:
         f"eval_every={args.eval_every}",
         "logger=none",
         "threads=1",
-        "lookahead=10",
         "beta=1",
         *args.override,
     ]

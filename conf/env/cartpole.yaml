@@ -3,6 +3,7 @@ full_state_init: true      # training env resets uniformly over the state box of
 max_episode_steps: null    # null: gymnasium's registered limit (500)
 adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; Pendulum: 50)
 competent_return: 475     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
+lookahead: 10              # λ here: the paper's
 scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's large residuals are the signal
 rank_input: false          # off: it moved which cart offset the loop settles on (x is unpinned by the dynamics)
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)

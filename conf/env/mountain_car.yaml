@@ -3,6 +3,7 @@ full_state_init: true      # training env resets uniformly over the state space 
 max_episode_steps: null    # null: gymnasium's registered limit (200)
 adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; Pendulum: 50)
 competent_return: -130     # a source policy the framework trains must reach this: the zoo DQNs score -100 to -125 (not gymnasium's -110)
+lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 rank_input: true           # adaptation.rank_input here: μ reads (and half the members reconstruct) each channel's CDF
 gradient_steps: 2          # adaptation.gradient_steps here: at 1, 10,000 steps leave a warped sensor's fine fit unfinished
