@@ -37,6 +37,11 @@ PROBE_SEED = 0x1AB
 # fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (0.05 until 2026-12-18: warped sensors were
 # declared wrongly at residuals of 0.02-0.05; benchmarks/README.md, "Without ground truth")
 FIT_SLACK, FIT_FLOOR = 3.0, 0.02
+# ... and never above FIT_MOST: an f whose own residual is a large share of the data's spread admits
+# wrong fits too (Acrobot's learned f, floor 0.30: a wrong mode at residuals 0.24-0.42 was declared
+# at 17 evaluations, 1 with a cap of 0.2, none at 0.15; the logged MountainCar learned-f runs, floors
+# 0.04-0.054, declare exactly as without a cap; benchmarks/README.md, "Acrobot: angles on the circle")
+FIT_MOST = 0.15
 ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
 DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this are distinct
 STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation
@@ -59,6 +64,12 @@ def forward_model_floor(f: ForwardModel, data: Transitions, lookahead: int, half
     truth = torch.as_tensor(future, dtype=torch.float32) / scale
     d = truth.shape[-1]  # every step of every window as one sample
     return float(scale_free_rmse((pred - truth).reshape(-1, d), truth.reshape(-1, d)))
+
+
+def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR) -> float:
+    """The residual up to which the acting member fits as well as f allows: FIT_SLACK × f's own
+    ``floor`` + ``fit_floor``, capped at FIT_MOST, above which f cannot vouch for any fit."""
+    return min(FIT_SLACK * floor + fit_floor, FIT_MOST)
 
 
 def ramp(value: float, zero: float, one: float) -> float:
@@ -93,7 +104,7 @@ class Confidence:
         rival = int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
         drift = self.drift(agent, acting)
-        allowed = FIT_SLACK * self.floor + FIT_FLOOR
+        allowed = fit_allowance(self.floor)
         terms = {
             "fit": ramp(residuals[acting], 2 * allowed, allowed),
             "margin": 1.0 if rival is None else ramp(margin, 1.0, ALARM_MARGIN),

@@ -10,7 +10,7 @@ import pytest
 from test_adaptation import make_agent
 from test_pipeline import FAST
 
-from gsrl.confidence import Confidence
+from gsrl.confidence import FIT_FLOOR, FIT_MOST, FIT_SLACK, Confidence, fit_allowance
 from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 
@@ -96,6 +96,22 @@ def test_a_channel_pi_reads_but_f_cannot_pin_down_keeps_the_alarm_on():
         metrics = confidence.assess(agent, steps)
     assert metrics["label_free/alarm"] is True and metrics["label_free/declared"] is False
     assert confidence.declared_at is None and confidence.alarm["at_risk_channels"] == ["velocity"]
+
+
+def test_a_forward_model_too_coarse_to_vouch_for_a_fit_declares_nothing():
+    """With f's own floor at 0.3 of the spread (Acrobot's learned f), a residual that 3 × floor would
+    admit but that is above FIT_MOST does not fit, so the run is not declared; the true dynamics'
+    floor (0) keeps the allowance at FIT_FLOOR."""
+    agent = make_agent("swap_scale", population=3)
+    for _ in range(210):  # a few updates: a residual between FIT_MOST and 3 × 0.3
+        agent.step()
+    coarse = Confidence(0.3, [], ("position", "velocity"), 0.2)
+    for steps in (210, 210, 210):
+        metrics = coarse.assess(agent, steps)
+    assert FIT_MOST < metrics["label_free/residual"] < FIT_SLACK * 0.3 + FIT_FLOOR
+    assert metrics["label_free/fit_term"] < 1.0 and not metrics["label_free/declared"]
+    assert metrics["label_free/margin_term"] == metrics["label_free/stability_term"] == 1.0
+    assert fit_allowance(0.3) == FIT_MOST and fit_allowance(0.0) == FIT_FLOOR
 
 
 def test_assessing_changes_nothing_the_loop_uses():
