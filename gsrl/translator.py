@@ -28,8 +28,8 @@ class PopulationMLP(nn.Module):
     """P independent one-hidden-layer tanh MLPs evaluated together: (P, N, d_in) -> (P, N, d_out).
 
     With ``circles`` (2, K), the output pairs (cos, sin) it names are projected onto the unit circle:
-    an old observation that encodes an angle so cannot be inflated or shrunk by μ (Acrobot's f is
-    bounded, so an inflating μ won the scale-free loss; benchmarks/README.md)."""
+    an old observation that encodes an angle so cannot be inflated or shrunk by μ (on Acrobot μ
+    inflated them: 0/4; with the circle and the learned f, `affine` 4/4; benchmarks/README.md)."""
 
     def __init__(self, members: int, d_in: int, hidden: int, d_out: int, circles: torch.Tensor | None = None):
         super().__init__()
