@@ -29,7 +29,7 @@ class PopulationMLP(nn.Module):
 
     With ``circles`` (2, K), the output pairs (cos, sin) it names are projected onto the unit circle:
     an old observation that encodes an angle so cannot be inflated or shrunk by μ (on Acrobot μ
-    inflated them: 0/4; with the circle and the learned f, `affine` 4/4; benchmarks/README.md)."""
+    inflated them: 0/4; with the circle and the learned f, `affine` 5/6; benchmarks/README.md)."""
 
     def __init__(self, members: int, d_in: int, hidden: int, d_out: int, circles: torch.Tensor | None = None):
         super().__init__()
