@@ -85,7 +85,8 @@ class PopulationMLP(nn.Module):
         raw = self.raw_columns(h)
         scale = circle_scale(raw, self.circles, 1)
         u, (cos, sin) = raw * scale, self.circles
-        along = (u * grad_out).index_select(1, cos) + (u * grad_out).index_select(1, sin)
+        ug = u * grad_out
+        along = ug.index_select(1, cos) + ug.index_select(1, sin)
         dot = torch.zeros_like(raw).index_copy(1, cos, along).index_copy(1, sin, along)
         return (grad_out - u * dot) * scale
 
