@@ -37,6 +37,7 @@ PER_SEED_KEYS = (
     "final_return",
     "final_agreement",
     "final_balanced_agreement",
+    "final_kappa",
     "final_gt_error",
     "error",
 )

@@ -132,6 +132,7 @@ class Evaluator:
             "eval/episode_length": float(eps.lengths.mean()),
             "eval/agreement": self.agreement(grid_actions),
             "eval/balanced_agreement": self.balanced_agreement(grid_actions),
+            "eval/kappa": self.kappa(grid_actions),
         }
         return metrics, eps
 
@@ -179,6 +180,26 @@ class Evaluator:
         classes = self.grid_classes
         hits = self.matches(actions)
         return float(np.mean([hits[classes == c].mean() for c in np.unique(classes)]))
+
+    def kappa(self, actions: np.ndarray) -> float:
+        """Cohen's κ of ``actions`` against π's on the grid: agreement beyond what the same actions
+        score when paired with π's at random states (0 for a constant policy, 1 for an exact one). A
+        rare action of π weighs by its share here, where the balanced agreement gives it a full vote."""
+        observed = self.agreement(actions)
+        chance = self.chance_agreement(actions)
+        return 1.0 if chance >= 1.0 else (observed - chance) / (1.0 - chance)
+
+    def chance_agreement(self, actions: np.ndarray) -> float:
+        """The agreement of ``actions`` with π's over all pairs of grid states (κ's expected term)."""
+        if self.policy.n_actions:
+            ours = np.bincount(actions, minlength=self.policy.n_actions) / len(actions)
+            theirs = np.bincount(self.grid_actions, minlength=self.policy.n_actions) / len(actions)
+            return float(ours @ theirs)
+        a, b = actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1)
+        close = np.ones((len(a), len(b)), dtype=bool)
+        for i in range(a.shape[1]):  # one action entry at a time: (N, N), not (N, N, A)
+            close &= np.abs(a[:, None, i] - b[None, :, i]) < self.action_tolerance
+        return float(close.mean())
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalised(translated) - self.normalised(torch.as_tensor(truth))

@@ -134,6 +134,7 @@ class Recording:
             final_return=last.get("eval/return"),
             final_agreement=last.get("eval/agreement"),
             final_balanced_agreement=last.get("eval/balanced_agreement"),
+            final_kappa=last.get("eval/kappa"),
             final_gt_error=last.get("translator/gt_error"),
             recovered_at_end=bool(last.get("eval/recovered", False)),
             **runner.declaration(),

@@ -124,6 +124,27 @@ def test_a_constant_actor_cannot_score_high_balanced_agreement(evaluator):
     assert evaluator.balanced_agreement(exact) == evaluator.agreement(exact) == 1.0
 
 
+def test_kappa_is_zero_for_chance_actors_and_one_for_an_exact_one(evaluator):
+    """Cohen's κ: a constant actor, or π's own grid actions shuffled over the states, agrees only
+    by chance (κ ≈ 0); an exact translator scores 1."""
+    common = int(np.argmax(np.bincount(evaluator.grid_actions)))
+    assert evaluator.kappa(np.full(len(evaluator.grid_actions), common)) == pytest.approx(0.0, abs=1e-12)
+    shuffled = np.random.default_rng(0).permutation(evaluator.grid_actions)
+    assert abs(evaluator.kappa(shuffled)) < 0.1 < evaluator.agreement(shuffled)
+    exact = evaluator.grid_actor_actions(evaluator.translated_actor(exact_inverse))
+    assert evaluator.kappa(exact) == 1.0
+
+
+def test_kappa_of_continuous_actions_counts_chance_within_the_tolerance():
+    """Pendulum's torques: a constant torque agrees by chance only (κ = 0), π itself fully."""
+    from gsrl.policies import PendulumHeuristic
+
+    spec = env_spec("Pendulum-v1")
+    ev = Evaluator(spec, Linear(np.eye(3)), PendulumHeuristic(), episodes=1, seed=0, grid=9)
+    assert ev.kappa(np.full_like(ev.grid_actions, 2.0)) == pytest.approx(0.0, abs=1e-12)
+    assert ev.kappa(ev.grid_actions.copy()) == 1.0
+
+
 def test_continuous_actions_are_balanced_by_quartiles_of_the_source_action():
     """Pendulum's torques: four classes by π's torque quartiles (saturated torques share one)."""
     from gsrl.evaluation import action_classes
