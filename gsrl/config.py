@@ -28,7 +28,7 @@ class EvalConfig:
     grid: int = 41
     return_tolerance: float = 0.05
     agreement_threshold: float = 0.95
-    balanced_threshold: float = 0.9
+    kappa_threshold: float = 0.9
     policy_maps: int = 4
     map_steps: list[int] | None = None  # explicit policy-map steps (figure 7's), evaluated as well
     action_tolerance: float = 0.2
@@ -149,7 +149,7 @@ def validate_eval(ev: DictConfig, steps: int) -> None:
         None if map_steps is None else list(map_steps),
         f"must be null or env steps in [0, steps={steps}]",
     )
-    for key in ("agreement_threshold", "balanced_threshold"):
+    for key in ("agreement_threshold", "kappa_threshold"):
         _require(
             _is_number(ev[key]) and 0 <= ev[key] <= 1, f"eval.{key}", ev[key], "must be a number in [0, 1]"
         )

@@ -209,10 +209,11 @@ class Evaluator:
         return (obs - self.centre) / self.half_range
 
     def recovered(
-        self, metrics: dict[str, float], tolerance: float, threshold: float, balanced: float = 0.0
+        self, metrics: dict[str, float], tolerance: float, threshold: float, kappa: float = 0.0
     ) -> bool:
-        """Within ``tolerance`` of the source return, agreeing on ≥ ``threshold`` of the grid and on
-        ≥ ``balanced`` of it averaged over π's actions."""
+        """Within ``tolerance`` of the source return, agreeing on ≥ ``threshold`` of the grid, and
+        with Cohen's κ ≥ ``kappa`` there (a nearly constant policy cannot pass it by agreeing with
+        π's commonest action; unlike the balanced agreement, a rare action of π weighs by its share)."""
         floor = self.source_return - tolerance * abs(self.source_return)
-        agrees = metrics["eval/agreement"] >= threshold and metrics["eval/balanced_agreement"] >= balanced
+        agrees = metrics["eval/agreement"] >= threshold and metrics["eval/kappa"] >= kappa
         return metrics["eval/return"] >= floor and agrees

@@ -91,7 +91,7 @@ class Recording:
         c = self.criterion
         if not agreement:
             return self.evaluator.recovered(row, c.return_tolerance, 0.0)
-        return self.evaluator.recovered(row, c.return_tolerance, c.agreement_threshold, c.balanced_threshold)
+        return self.evaluator.recovered(row, c.return_tolerance, c.agreement_threshold, c.kappa_threshold)
 
     def _note_recovery(self, row: dict[str, Any], steps: int, episodes: int) -> None:
         """The first steps at which the criterion (and the return criterion alone) held."""

@@ -101,15 +101,15 @@ def test_episode_returns_match_a_manual_rollout():
     assert eps.returns[0] == total and eps.lengths[0] == -total
 
 
-def test_recovered_needs_return_agreement_and_balanced_agreement(evaluator):
-    """Recovery is return within tolerance of the source AND agreement above its threshold AND the
-    agreement averaged over π's actions above its own."""
+def test_recovered_needs_return_agreement_and_kappa(evaluator):
+    """Recovery is return within tolerance of the source AND agreement above its threshold AND
+    Cohen's κ above its own."""
     src = evaluator.source_return
-    ok = {"eval/return": src * 1.04, "eval/agreement": 0.96, "eval/balanced_agreement": 0.91}
+    ok = {"eval/return": src * 1.04, "eval/agreement": 0.96, "eval/kappa": 0.91}
     assert evaluator.recovered(ok, 0.05, 0.95, 0.9)
     assert not evaluator.recovered({**ok, "eval/return": src * 1.06}, 0.05, 0.95, 0.9)
     assert not evaluator.recovered({**ok, "eval/agreement": 0.94}, 0.05, 0.95, 0.9)
-    assert not evaluator.recovered({**ok, "eval/balanced_agreement": 0.89}, 0.05, 0.95, 0.9)
+    assert not evaluator.recovered({**ok, "eval/kappa": 0.89}, 0.05, 0.95, 0.9)
 
 
 def test_a_constant_actor_cannot_score_high_balanced_agreement(evaluator):
