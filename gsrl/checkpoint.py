@@ -106,6 +106,15 @@ def check_same_config(saved: dict[str, Any], current: dict[str, Any], source: Pa
         raise ConfigError(f"resume=true: {diffs}; {source} was made with another config: use a new dir")
 
 
+def refuse_ended(out: Path) -> None:
+    """Without ``resume``, a dir whose run already ended is not written over: its files are results."""
+    if (out / "summary.json").is_file():
+        raise ConfigError(
+            f"hydra.run.dir={str(out)!r} holds a run that ended (summary.json): give each run its own "
+            "hydra.run.dir (resume=true returns that run's summary)"
+        )
+
+
 def previous_run(out: Path, config: dict[str, Any]) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     """What ``resume=true`` finds in ``out``: the summary of a run that already ended, or the checkpoint
     of one that was interrupted; neither means starting from scratch (e.g. killed before a checkpoint)."""

@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from gsrl.adaptation import Diverged
-from gsrl.checkpoint import CHECKPOINT, previous_run, set_global_rng_state
+from gsrl.checkpoint import CHECKPOINT, previous_run, refuse_ended, set_global_rng_state
 from gsrl.config import build, validate
 from gsrl.errors import ConfigError
 from gsrl.evaluation import Evaluator
@@ -109,6 +109,8 @@ def run_in(cfg: DictConfig, out: Path, name: str | None, group: str | None, star
     resolved = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     writable_dir(cfg.cache_dir, "cache_dir")
     logger = build_logger(cfg)
+    if not cfg.resume:
+        refuse_ended(out)
     ended, saved = previous_run(out, resolved) if cfg.resume else (None, None)
     if ended is not None:  # a requeued job whose run already ended: nothing left to do
         return ended

@@ -211,6 +211,9 @@ def test_resume_of_an_ended_run_returns_its_summary(compose_cfg, tmp_path):
     written = (tmp_path / "out" / "metrics.csv").stat().st_mtime_ns
     again = run(compose_cfg(*cfg, "resume=true"), output_dir=tmp_path / "out")
     assert again == json.loads(json.dumps(first)) and again["status"] == "finished"
+    with pytest.raises(ConfigError) as ended:  # without resume: refused, the finished run kept
+        run(compose_cfg(*cfg), output_dir=tmp_path / "out")
+    assert "holds a run that ended" in str(ended.value) and "\n" not in str(ended.value)
     moved = run(
         compose_cfg(*cfg, "resume=true", f"cache_dir={tmp_path / 'moved'}"), output_dir=tmp_path / "out"
     )
