@@ -171,7 +171,11 @@ class Evaluator:
         within ``action_tolerance`` in every entry."""
         if self.policy.n_actions:
             return actions == self.grid_actions
-        return np.abs(actions - self.grid_actions).reshape(len(actions), -1).max(1) < self.action_tolerance
+        return self.close(actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1))
+
+    def close(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Continuous actions (..., A) that agree: every entry within ``action_tolerance`` (broadcast)."""
+        return (np.abs(a - b) < self.action_tolerance).all(-1)
 
     def balanced_agreement(self, actions: np.ndarray) -> float:
         """Agreement averaged over π's own actions on the grid (each action's states weigh alike), so
@@ -196,10 +200,7 @@ class Evaluator:
             theirs = np.bincount(self.grid_actions, minlength=self.policy.n_actions) / len(actions)
             return float(ours @ theirs)
         a, b = actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1)
-        close = np.ones((len(a), len(b)), dtype=bool)
-        for i in range(a.shape[1]):  # one action entry at a time: (N, N), not (N, N, A)
-            close &= np.abs(a[:, None, i] - b[None, :, i]) < self.action_tolerance
-        return float(close.mean())
+        return float(self.close(a[:, None], b[None]).mean())
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalised(translated) - self.normalised(torch.as_tensor(truth))

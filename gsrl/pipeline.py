@@ -109,9 +109,11 @@ def run_in(cfg: DictConfig, out: Path, name: str | None, group: str | None, star
     resolved = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     writable_dir(cfg.cache_dir, "cache_dir")
     logger = build_logger(cfg)
-    if not cfg.resume:
+    if cfg.resume:
+        ended, saved = previous_run(out, resolved)
+    else:
         refuse_ended(out)
-    ended, saved = previous_run(out, resolved) if cfg.resume else (None, None)
+        ended, saved = None, None
     if ended is not None:  # a requeued job whose run already ended: nothing left to do
         return ended
     spec = env_spec(cfg.env.id)
