@@ -43,3 +43,14 @@ def coupled(obs: np.ndarray) -> np.ndarray:
     shifted = z.copy()
     shifted[1:] = z[1:] + 0.5 * np.sin(2 * z[:-1])  # each channel bent by its predecessor, z[0] kept
     return a @ shifted
+
+
+def sinh_shear(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = shear(sinh(A z) / sinh 1): mix, stretch the edges (the opposite of tanh's squeeze), then
+    bend each channel by 0.1 × its predecessor's square (triangular, so invertible). Added on
+    2026-12-19 as a held-out check of MountainCar's four updates, after they were chosen."""
+    centre, half, a, _ = _parts(len(obs))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    y = np.sinh(a @ z) / np.sinh(1.0)
+    y[1:] = y[1:] + 0.1 * y[:-1] ** 2
+    return y
