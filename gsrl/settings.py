@@ -40,9 +40,9 @@ class AdaptationSettings:
     buffer_size: int = 10_000  # windows kept
     learning_starts: int = 200  # windows stored before the first update
     train_freq: int = 1  # env steps between flushes + updates (windows are batched per flush)
-    # updates per train_freq env steps: MountainCar's 10,000 steps leave a warped sensor's fine fit
-    # unfinished at one (benchmarks/README.md); robust.yaml takes the env's value
-    gradient_steps: int = 2
+    # updates per train_freq env steps: MountainCar's 10,000 steps leave a mixing or warped sensor's
+    # fit unfinished at one or two (benchmarks/README.md); robust.yaml takes the env's value
+    gradient_steps: int = 4
     pairs_per_window: int = 4  # target pairs drawn from each sampled window (they share one rollout)
     epsilon: float = 0.02  # ε-greedy exploration of the acting policy π∘μ
     targets: Targets = Targets.attached

@@ -6,7 +6,7 @@ competent_return: -130     # a source policy the framework trains must reach thi
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 rank_input: true           # adaptation.rank_input here: μ reads (and half the members reconstruct) each channel's CDF
-gradient_steps: 2          # adaptation.gradient_steps here: at 1, 10,000 steps leave a warped sensor's fine fit unfinished
+gradient_steps: 4          # adaptation.gradient_steps here: at 1-2, 10,000 steps leave a mixing or warped sensor's fit unfinished
 circle_outputs: false      # adaptation.circle_outputs here: no angles
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, MountainCar-v0
   timesteps: 120000
