@@ -85,7 +85,9 @@ def folded_steps(
     keep: bool,
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """λ folded steps without autograd: predictions (λ, B, d) and, if ``keep``, every step's ReLU
-    outputs (the backward's masks). Packed bfloat16 layers run oneDNN's kernel with the ReLU fused."""
+    outputs (the backward's masks). Packed bfloat16 layers run oneDNN's kernel with the ReLU fused.
+    Each layer is ``b + mm``, not ``addmm``: TorchScript rewrites addmm so, and on AVX2-only CPUs the
+    fused addmm rounds differently, so written out the eager loop has the scripted one's bits."""
     steps, batch = actions.shape[1], start.shape[0]
     out = torch.empty([steps, batch, start.shape[1]], dtype=start.dtype)
     obs = start
@@ -94,15 +96,15 @@ def folded_steps(
         if discrete:  # a lookup of bias + the action's column: no one-hot code
             pre = torch.embedding(act_w, actions[:, k])
         else:
-            pre = torch.addmm(bias, actions[:, k].reshape(batch, -1).to(start.dtype), act_w)
-        h = torch.relu(torch.addmm(pre, obs, obs_w))
+            pre = bias + torch.mm(actions[:, k].reshape(batch, -1).to(start.dtype), act_w)
+        h = torch.relu(pre + torch.mm(obs, obs_w))
         if keep:
             saved.append(h)
         for i in range(len(hidden_w)):
             h = hidden_relu(h.to(hidden_b[i].dtype), hidden_w[i], hidden_b[i], packed)
             if keep:
                 saved.append(h)
-        obs = torch.addmm(obs + out_b, h.to(start.dtype), out_w)
+        obs = (obs + out_b) + torch.mm(h.to(start.dtype), out_w)
         out[k] = obs
     return out, saved
 
@@ -139,7 +141,7 @@ def hidden_relu(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, packed: bool)
     oneDNN call with the ReLU fused (a private op: see :func:`packed_bf16`)."""
     if packed:
         return torch.ops.mkldnn._linear_pointwise(h, w, b, "relu", [], "")
-    return torch.relu(torch.addmm(b, h, w))
+    return torch.relu(b + torch.mm(h, w))
 
 
 def hidden_transposed(g: torch.Tensor, wt: torch.Tensor, packed: bool) -> torch.Tensor:
@@ -160,7 +162,7 @@ def relu_backward(grad: torch.Tensor, out: torch.Tensor, native: bool) -> torch.
 def kernel_weight(weight: torch.Tensor, packed: bool) -> torch.Tensor:
     """A linear ``weight`` (out, in) as the kernels multiply by its transpose: a contiguous (in, out)
     copy, or packed, oneDNN's blocked copy. Reordering on every call is most of a small matmul's cost in
-    bfloat16 (1.3-1.5x at 64-128 rows on AMX); float32's plain addmm is faster unpacked. 128 (the
+    bfloat16 (1.3-1.5x at 64-128 rows on AMX); float32's plain mm is faster unpacked. 128 (the
     robust defaults' rollout rows) is only a hint: any batch size works."""
     if packed:
         return torch.ops.mkldnn._reorder_linear_weight(weight.contiguous(), 128)
@@ -174,7 +176,8 @@ EAGER_KERNELS = (folded_steps, folded_steps_backward)
 def scripted_kernels() -> tuple[Callable, Callable]:
     """The two loops above compiled by TorchScript, whose interpreter dispatches the ~10 small ops of
     each step with less overhead than Python: a λ = 10 rollout of 128 rows with its backward took
-    2.6 ms against 3.5 eager, with the same bits (2026-12-15). Compiled once per process."""
+    2.6 ms against 3.5 eager, with the same bits (2026-12-15; each layer as ``b + mm``: see
+    :func:`folded_steps`). Compiled once per process."""
     with warnings.catch_warnings():
         # deprecated for torch.compile: a DeprecationWarning, in torch 2.14 a FutureWarning
         warnings.filterwarnings("ignore", message="`torch.jit.script` is deprecated")
