@@ -130,16 +130,25 @@ class RunningNorm(nn.Module):
 
 
 class QuantileFeatures(nn.Module):
-    """Each o⁺ channel's empirical CDF in [-1, 1], piecewise linear between quantile knots: a monotone
-    re-encoding of a channel (a saturating sensor) leaves it unchanged, so μ need not learn to undo one.
+    """Each o⁺ channel's empirical CDF as a normal score Φ⁻¹(rank) / ``tail`` in [-1, 1], piecewise
+    linear between quantile knots: a monotone re-encoding of a channel (a saturating sensor) leaves
+    it unchanged, so μ need not learn to undo one.
 
-    The knots are refit from every o⁺ kept each time the rows seen double, from ``first_fit`` through
-    ``last_fit`` rows, then stay fixed so that μ's late, fine fit is not disturbed; before the first
-    fit the features are 0."""
+    The knots sit evenly in normal score, out to ±``tail`` and then the data's extremes, so a
+    channel's rare tails, where a saturating sensor squeezes states together, keep knots and slope
+    (evenly in rank, the last 1.6 % of the data shared one linear piece and a tenth of the rows'
+    spread). The knots are refit from every o⁺ kept each time the rows seen double, from
+    ``first_fit`` through ``last_fit`` rows, then stay fixed so that μ's late, fine fit is not
+    disturbed; before the first fit the features are 0."""
 
-    def __init__(self, dim: int, knots: int = 64, first_fit: int = 64, last_fit: int = 8192):
+    def __init__(
+        self, dim: int, knots: int = 64, first_fit: int = 64, last_fit: int = 8192, tail: float = 3.0
+    ):
         super().__init__()
-        self.register_buffer("levels", torch.linspace(-1.0, 1.0, knots))
+        scores = torch.linspace(-tail, tail, knots, dtype=torch.float64)
+        self.register_buffer("levels", (scores / tail).float())
+        self.probabilities = torch.distributions.Normal(0.0, 1.0).cdf(scores)
+        self.probabilities[[0, -1]] = torch.tensor([0.0, 1.0], dtype=torch.float64)  # the extremes
         self.register_buffer("knots", torch.zeros(dim, knots))
         self.register_buffer("next_fit", torch.tensor(first_fit))
         self.first_fit, self.last_fit = first_fit, last_fit
@@ -155,8 +164,7 @@ class QuantileFeatures(nn.Module):
         rows = kept.shape[0]
         if rows < int(self.next_fit) or int(self.next_fit) > self.last_fit:
             return
-        quantiles = torch.linspace(0.0, 1.0, self.knots.shape[1], dtype=torch.float64)
-        self.knots.copy_(torch.quantile(kept.double(), quantiles, dim=0).T)
+        self.knots.copy_(torch.quantile(kept.double(), self.probabilities, dim=0).T)
         self.next_fit.fill_(2 * rows)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -183,7 +183,19 @@ def test_quantile_features_are_blind_to_a_monotone_warp():
     u, v = plain(probe.float()), bent(probe_warped.float())
     torch.testing.assert_close(u, v, rtol=0, atol=2 / 63)  # 64 knots: 63 intervals over [-1, 1]
     assert (u - v).abs().mean() < 0.005
-    assert u.abs().max() <= 1 and u.std(0).min() > 0.5  # spread over [-1, 1], like a uniform's 0.58
+    assert u.abs().max() <= 1
+    torch.testing.assert_close(u.std(0), torch.full((2,), 1 / 3), rtol=0.1, atol=0)  # N(0, 1) / tail
+
+
+def test_quantile_features_keep_slope_in_the_tails():
+    """The rarest 1 % of a channel spans a tenth of the features' range (evenly in rank, 2 %):
+    μ can still tell apart the rare states a saturating sensor squeezes together."""
+    x = torch.randn(8000, 1)
+    q = QuantileFeatures(1)
+    q.maybe_fit(x)
+    u = q(x)[:, 0]
+    low = u[x[:, 0] <= x[:, 0].quantile(0.01)]
+    assert low.max() - low.min() > 0.1 * 2 and low.min() == -1
 
 
 def test_quantile_features_fit_on_doublings_then_stay_fixed():
