@@ -54,3 +54,14 @@ def sinh_shear(obs: np.ndarray) -> np.ndarray:
     y = np.sinh(a @ z) / np.sinh(1.0)
     y[1:] = y[1:] + 0.1 * y[:-1] ** 2
     return y
+
+
+def exp_shear(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = shear(exp(1.5 z) − 1): each channel exponential (one tail stretched 4.5×, the other
+    squeezed 4.5×), then bent by 0.3 × its predecessor (triangular, so invertible). Added on
+    2026-12-19 as a held-out check of the normal-score CDF features, after they were chosen."""
+    centre, half, _, _ = _parts(len(obs))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    y = np.expm1(1.5 * z)
+    y[1:] = y[1:] + 0.3 * y[:-1]
+    return y
