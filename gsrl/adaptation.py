@@ -70,12 +70,18 @@ class GSRL:
         beta: float,
         steps: int,
         seed: int,
+        termination_box: torch.Tensor | None = None,
     ):
         """``settings`` with every ``auto`` resolved (:func:`gsrl.settings.resolve_auto`); ``steps``,
-        the run's budget, is what the learning rate decays over."""
+        the run's budget, is what the learning rate decays over; ``termination_box``, the env's
+        termination rule in normalised old units (2, d), if it has one (gsrl.consistency)."""
         self.policy, self.forward_model, self.translator, self.s = policy, forward_model, translator, settings
         self.loss = LossSettings(
-            settings.huber_delta, beta, bool(settings.scale_free_loss), settings.scale_free_delta
+            settings.huber_delta,
+            beta,
+            bool(settings.scale_free_loss),
+            settings.scale_free_delta,
+            termination_box,
         )
         self.budget = steps
         self.rng = np.random.default_rng(seed)
@@ -179,7 +185,8 @@ class GSRL:
         idx, k = buf.sample(self.rng, self.s.batch_size, self.s.pairs_per_window)
         pair_idx, pair_k = idx.repeat(k.shape[1]), k.reshape(-1)  # one row per (window, k) pair
         stored = None if buf.targets is None else buf.targets[pair_idx, :, pair_k]
-        return Pairs(buf.start[idx], buf.actions[idx], k, buf.future[pair_idx, pair_k], stored)
+        terminal = buf.terminated[pair_idx] & (pair_k == buf.length[pair_idx] - 1)
+        return Pairs(buf.start[idx], buf.actions[idx], k, buf.future[pair_idx, pair_k], stored, terminal)
 
     def loss_and_gradients(self, pairs: Pairs) -> Loss:
         """Equation 9 on ``pairs`` for every member, its gradient set on the translator's ``.grad``."""
@@ -192,7 +199,7 @@ class GSRL:
         self.translator.fade_rank_reconstruction(1.0 - self.progress)
         loss = self.loss_and_gradients(self.sample())
         trans = loss.per_dim.mean(1)
-        total = trans + self.loss.beta * loss.reconstruction  # (P,)
+        total = trans + self.loss.beta * loss.reconstruction + loss.termination  # (P,)
         if not torch.isfinite(total).all():
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
         if self.s.lr_final is not None:
@@ -202,9 +209,10 @@ class GSRL:
         self.population.follow()
         if self.s.scale_free_selection:
             translations = loss.translations.transpose(1, 2)
-            total = scale_free_score(
+            score = scale_free_score(
                 loss.per_dim, translations, loss.reconstruction, self.loss.beta, self.least_var
             )
+            total = score + loss.termination
         self.population.select(total)
         self.last_losses = {
             "loss/translation": float(trans[self.selected]),
@@ -250,6 +258,14 @@ class GSRL:
         self.updates, self.last_losses = state["updates"], state["last_losses"]
 
 
+def termination_box(spec: EnvSpec, translator: Translator) -> torch.Tensor | None:
+    """The spec's termination box in μ's normalised old units (2, d), or None without one."""
+    if spec.termination_box is None:
+        return None
+    box = torch.as_tensor(np.stack(spec.termination_box), dtype=torch.float32)
+    return translator.to_normalised(box)
+
+
 class GSRLRun(TranslatorRun):
     """``method=gsrl`` as the pipeline drives it: the loop, its acting translator, its diagnostics."""
 
@@ -286,6 +302,7 @@ class GSRLRun(TranslatorRun):
             cfg.beta,
             cfg.steps,
             cfg.seed,
+            termination_box(spec, self.translator),
         )
 
     def diagnostics(self) -> dict[str, Any]:

@@ -36,26 +36,31 @@ class Pairs:
     k: np.ndarray  # (W, m)
     obs_plus: np.ndarray  # (W·m, d⁺), pairs in window order, then in draw order
     stored: np.ndarray | None  # (W·m, P, d) the pairs' stored targets (targets=stored)
+    terminal: np.ndarray | None = None  # (W·m,) bool: o⁺_{s+k+1} ended its episode by termination
 
 
 @dataclass
 class Loss:
-    """Every member's loss terms: translation per dimension (P, d), reconstruction (P,), and the
-    translations μ(o⁺_{s+k+1}) (P, d, B) in normalised old units (for the scale-free score)."""
+    """Every member's loss terms: translation per dimension (P, d), reconstruction (P,), the
+    translations μ(o⁺_{s+k+1}) (P, d, B) in normalised old units (for the scale-free score), and the
+    termination rule's term (P,) (0 without one)."""
 
     per_dim: torch.Tensor
     reconstruction: torch.Tensor
     translations: torch.Tensor
+    termination: torch.Tensor | float = 0.0
 
 
 @dataclass(frozen=True)
 class LossSettings:
-    """The loss's constants: Huber's δ, the reconstruction weight β, the scale-free form and its δ."""
+    """The loss's constants: Huber's δ, the reconstruction weight β, the scale-free form and its δ,
+    and the env's termination box in normalised old units (2, d), if it has one."""
 
     huber_delta: float
     beta: float
     scale_free: bool
     scale_free_delta: float
+    termination_box: torch.Tensor | None = None
 
 
 def repeat_rows(actions: np.ndarray, members: int) -> torch.Tensor:
@@ -118,6 +123,32 @@ def scale_free_gradients(
     return psi, grad
 
 
+def termination_term(
+    y: torch.Tensor, terminal: torch.Tensor, box: torch.Tensor, scale: torch.Tensor | float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The termination rule's loss (P,) and ∂/∂y (P, d, B) on translations y (P, d, B): one whose
+    step did not end the episode lies inside the box (low, high) (2, d), one that ended it lies
+    outside (squared distance to the box, or inside it to its nearest face, over ``scale``).
+
+    Why: the rule is known from before the change and the loop sees when an episode ends, so it
+    anchors what the dynamics leave free (CartPole's x offset: f is the same for every x)."""
+    low, high = box[0][None, :, None], box[1][None, :, None]
+    inside = ~terminal[None, None, :]
+    beyond = ((y - high).clamp_min(0) - (low - y).clamp_min(0)) * inside  # (P, d, B), signed
+    to_high, to_low = high - y, y - low
+    depth = torch.minimum(to_high, to_low)  # > 0 inside; inf where a channel has no bound
+    face = depth.argmin(1, keepdim=True)  # the nearest face's channel (P, 1, B)
+    gap = depth.gather(1, face).clamp_min(0) * terminal  # how deep inside a terminal translation is
+    toward = torch.where(to_high.gather(1, face) <= to_low.gather(1, face), 1.0, -1.0)
+    scale = torch.as_tensor(scale, dtype=y.dtype).expand_as(y)
+    face_scale = scale.gather(1, face)
+    n = y.shape[1] * y.shape[2]
+    loss = ((beyond**2 / scale).sum((1, 2)) + (gap**2 / face_scale).sum((1, 2))) / n
+    grad = 2 * beyond / (scale * n)
+    grad = grad.scatter_add(1, face, -2 * toward * gap / (face_scale * n))
+    return loss, grad
+
+
 def pair_loss(
     tr: Translator,
     y: torch.Tensor,
@@ -125,10 +156,12 @@ def pair_loss(
     target: torch.Tensor,
     s: LossSettings,
     least_var: torch.Tensor | float = MIN_VAR,
+    terminal: np.ndarray | None = None,
 ) -> tuple[Loss, torch.Tensor, torch.Tensor]:
     """Equation 9 on the pairs' translations y (P, d, B) against targets (P, B, d), with the decoder's
     weight gradients set: the loss, ∂loss/∂y, and the residual's part of it (what the target's
-    gradient mirrors, with the opposite sign); the scale-free spreads are at least ``least_var``."""
+    gradient mirrors, with the opposite sign); the scale-free spreads are at least ``least_var``.
+    With the env's termination box and the pairs' ``terminal`` flags, its term too."""
     target_columns = target.transpose(1, 2)  # (P, d, B)
     delta = s.huber_delta
     per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
@@ -142,7 +175,13 @@ def pair_loss(
     weights, batch = tr.recon_weights, recon.shape[2]  # (P, view, 1): each member's target entries
     grad_recon = (recon - obs_columns).clamp(-delta, delta) * weights * (s.beta / batch)
     grad_y = grad_y + tr.mu_inv.backward_columns(y, hidden_decoder, grad_recon, input_grad=True)
-    return Loss(per_dim, (rec * weights).sum(1).mean(1), y), grad_y, grad_target_y
+    termination = 0.0
+    if s.termination_box is not None and terminal is not None:
+        floor = torch.as_tensor(least_var).unsqueeze(-1)
+        scale = y.var(2, keepdim=True).clamp_min(floor) if s.scale_free else 1.0  # as the residual's
+        termination, grad_term = termination_term(y, torch.from_numpy(terminal), s.termination_box, scale)
+        grad_y = grad_y + grad_term
+    return Loss(per_dim, (rec * weights).sum(1).mean(1), y, termination), grad_y, grad_target_y
 
 
 def window_rollouts(f: ForwardModel, x0: torch.Tensor, actions: np.ndarray, k: np.ndarray) -> torch.Tensor:
@@ -193,7 +232,7 @@ def attached_loss(
     with torch.enable_grad():
         preds = window_rollouts(f, x0, pairs.actions, pairs.k)
     target = gather_targets(tr, preds.detach(), pairs.k)
-    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[:, windows:], target, s, least_var)
+    loss, grad_y, grad_target_y = pair_loss(tr, y, columns[:, windows:], target, s, least_var, pairs.terminal)
     grad_starts = through_rollout(tr, preds, x0, grad_target_y, pairs.k)
     tr.mu.backward_columns(columns, hidden, torch.cat([grad_starts, grad_y], 2))
     return loss
@@ -207,7 +246,7 @@ def stored_loss(
     columns = tr.standardise(torch.from_numpy(pairs.obs_plus)).T.contiguous()
     y, hidden = tr.mu.forward_columns(columns)
     target = torch.from_numpy(pairs.stored).transpose(0, 1)  # (P, B, d)
-    loss, grad_y, _ = pair_loss(tr, y, columns, target, s, least_var)
+    loss, grad_y, _ = pair_loss(tr, y, columns, target, s, least_var, pairs.terminal)
     tr.mu.backward_columns(columns, hidden, grad_y)
     return loss
 

@@ -67,6 +67,9 @@ class EnvSpec:
     action_low: float = 0.0  # continuous actions: the colour scale of the policy maps
     action_high: float = 0.0
     circle_pairs: tuple[tuple[int, int], ...] = ()  # old observation channels (cos, sin) of one angle
+    # gymnasium's termination rule as old-observation bounds, if it is a box: an episode terminates
+    # exactly when its observation leaves [low, high] (±inf: no bound); None: no such rule
+    termination_box: tuple[np.ndarray, np.ndarray] | None = None
 
     def grid_points(self, points: int) -> int:
         """Points per state dim: about points² states in all, odd so the box centre is on the grid."""
@@ -87,6 +90,8 @@ class EnvSpec:
         others = [i for i in range(states.shape[1]) if i not in self.map_dims]
         return np.all(np.isclose(states[:, others], centre[others]), axis=1)
 
+
+_CARTPOLE_TERMINAL = np.array([2.4, np.inf, np.radians(12), np.inf])  # gymnasium: x_threshold, 12°
 
 SPECS: dict[str, EnvSpec] = {
     "MountainCar-v0": EnvSpec(
@@ -117,6 +122,7 @@ SPECS: dict[str, EnvSpec] = {
         obs_names=("x", "x_dot", "theta", "theta_dot"),
         map_dims=(2, 3),
         action_names=("push left", "push right"),
+        termination_box=(-_CARTPOLE_TERMINAL, _CARTPOLE_TERMINAL),
     ),
     # Gymnasium's own bounds: angles wrap to [-π, π], velocities are clipped to ±4π and ±9π.
     "Acrobot-v1": EnvSpec(

@@ -23,6 +23,7 @@ class Windows:
     actions: np.ndarray  # (n, λ[, A]) a_s..a_{s+λ-1}
     future: np.ndarray  # (n, λ, d⁺) o⁺_{s+1}..o⁺_{s+λ}
     length: np.ndarray  # (n,) real steps in each window (1..λ)
+    terminated: np.ndarray  # (n,) bool: the window's last real step ended its episode by termination
 
 
 class WindowBuffer:
@@ -44,6 +45,7 @@ class WindowBuffer:
         self.actions = np.zeros((capacity, lookahead, *action_shape), action_dtype)
         self.future = np.zeros((capacity, lookahead, new_dim), np.float32)
         self.length = np.zeros(capacity, np.int64)  # real steps in the window (1..λ)
+        self.terminated = np.zeros(capacity, bool)  # its last real step terminated the episode
         self.targets = (
             np.zeros((capacity, members, lookahead, old_dim), np.float32) if store_targets else None
         )
@@ -52,7 +54,7 @@ class WindowBuffer:
         """Store a batch of windows (and their targets (n, P, λ, d) when the buffer keeps them)."""
         idx = (self.pos + np.arange(len(windows.start))) % self.capacity
         self.start[idx], self.actions[idx], self.future[idx] = windows.start, windows.actions, windows.future
-        self.length[idx] = windows.length
+        self.length[idx], self.terminated[idx] = windows.length, windows.terminated
         if self.targets is not None:
             self.targets[idx] = targets
         self.pos = int((self.pos + len(windows.start)) % self.capacity)
@@ -74,7 +76,7 @@ class WindowCollector:
     def __init__(self, env: gym.Env, lookahead: int, seed: int):
         self.env, self.lookahead = env, lookahead
         self.action_shape, self.action_dtype = action_layout(env.action_space)
-        self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
+        self.pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]] = []
         self.env_steps = self.episodes = 0
         obs, _ = env.reset(seed=seed)
         self._new_episode(obs)
@@ -96,18 +98,20 @@ class WindowCollector:
         self.env_steps += 1
         t = len(self.traj_act)
         if t >= self.lookahead:
-            self._complete(t - self.lookahead, t)
+            self._complete(t - self.lookahead, t, terminated)
         if terminated or truncated:
             for s in range(max(0, t - self.lookahead + 1), t):
-                self._complete(s, t)
+                self._complete(s, t, terminated)
             self.episodes += 1
             obs, _ = self.env.reset()
             self._new_episode(obs)
 
-    def _complete(self, s: int, end: int) -> None:
-        """Queue the window from start s whose real steps end at ``end`` (never past an episode)."""
+    def _complete(self, s: int, end: int, terminated: bool) -> None:
+        """Queue the window from start s whose real steps end at ``end`` (never past an episode),
+        and whether the step to ``end`` terminated the episode (gymnasium's, not a time limit)."""
         future = np.stack(self.traj_obs[s + 1 : end + 1])
-        self.pending.append((self.traj_obs[s], np.asarray(self.traj_act[s:end]), future, end - s))
+        actions = np.asarray(self.traj_act[s:end])
+        self.pending.append((self.traj_obs[s], actions, future, end - s, bool(terminated)))
 
     def drain(self) -> Windows | None:
         """The queued windows as one zero-padded batch, or None if none completed since the last drain."""
@@ -118,10 +122,11 @@ class WindowCollector:
         actions = np.zeros((n, lam, *self.action_shape), self.action_dtype)
         future = np.zeros((n, lam, start.shape[1]), np.float32)
         length = np.array([w[3] for w in self.pending])
-        for i, (_, a, f, k) in enumerate(self.pending):
+        terminated = np.array([w[4] for w in self.pending])
+        for i, (_, a, f, k, _) in enumerate(self.pending):
             actions[i, :k], future[i, :k] = a, f
         self.pending = []
-        return Windows(start, actions, future, length)
+        return Windows(start, actions, future, length, terminated)
 
     def state_dict(self) -> dict:
         """What the collector carries between env steps (the env's own state is gsrl.checkpoint's)."""
