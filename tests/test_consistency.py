@@ -15,6 +15,7 @@ from gsrl.consistency import (
     gather_targets,
     insertion_targets,
     scale_free_score,
+    termination_term,
     window_rollouts,
 )
 from gsrl.dynamics import rollout, rollout_prefix
@@ -219,3 +220,32 @@ def test_scale_free_score_ignores_shrinking_toward_a_point():
     torch.testing.assert_close(base, shrunk)
     raw_shrunk = per_dim.mean(1) * 0.1**2 + rec
     assert (raw_shrunk < per_dim.mean(1) + rec).all()  # the raw loss would prefer the shrunk map
+
+
+def test_termination_term_is_the_gradient_of_its_loss():
+    """The written-out ∂/∂y of the termination term equals autograd's, with and without the spread
+    as scale; translations that obey the rule (inside the box, or outside it when terminal) cost 0."""
+    torch.manual_seed(0)
+    members, dims, batch = 3, 4, 64
+    inf = float("inf")
+    box = torch.tensor([[-1.0, -inf, -0.9, -inf], [1.0, inf, 0.9, inf]], dtype=torch.float64)
+    terminal = torch.rand(batch) < 0.3
+    y = (torch.randn(members, dims, batch, dtype=torch.float64) * 0.8).requires_grad_()
+    for scale in (torch.rand(members, dims, 1, dtype=torch.float64) + 0.5, 1.0):
+        loss, grad = termination_term(y.detach(), terminal, box, scale)
+        s = torch.as_tensor(scale, dtype=torch.float64).expand(members, dims, 1)
+        beyond = torch.relu(y - box[1][:, None]) + torch.relu(box[0][:, None] - y)
+        inside_cost = (beyond**2 / s * ~terminal).sum((1, 2))
+        bounded = torch.isfinite(box[0])
+        depth = torch.minimum(box[1][:, None] - y, y - box[0][:, None])[:, bounded]
+        face = depth.argmin(1)
+        gap = torch.relu(depth.min(1).values) * terminal
+        terminal_cost = (gap**2 / s[:, bounded, 0].gather(1, face)).sum(1)
+        expected = (inside_cost + terminal_cost) / (dims * batch)
+        torch.testing.assert_close(loss, expected)
+        (autograd,) = torch.autograd.grad(expected.sum(), y)
+        torch.testing.assert_close(grad, autograd)
+    obeying = y.detach().clamp(-0.5, 0.5)
+    obeying[:, 0, terminal] = 1.5  # terminal translations outside x's bound
+    loss, grad = termination_term(obeying, terminal, box, 1.0)
+    assert torch.equal(loss, torch.zeros(members, dtype=torch.float64)) and not grad.any()

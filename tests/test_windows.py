@@ -117,3 +117,23 @@ def test_pairs_per_window_draws_batch_size_pairs_from_fewer_windows():
     assert ((k >= 0) & (k < buf.length[idx, None])).all()
     pairs = agent.sample()
     assert pairs.obs_plus.shape == (8 * 4, 2) and pairs.start.shape == (8, 2) and pairs.stored is None
+
+
+def test_windows_know_which_steps_terminated_their_episode():
+    """A window is flagged exactly when its last real step left CartPole's termination box (not
+    when a time limit cut the episode): what the termination term of the loss reads."""
+    from gsrl.specs import env_spec
+    from gsrl.windows import WindowCollector
+
+    spec = env_spec("CartPole-v1")
+    low, high = spec.termination_box
+    env = make_env("CartPole-v1", None, True, 12)  # full-state resets: many episodes end early
+    collector = WindowCollector(env, 4, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(600):
+        collector.step(int(rng.integers(2)))
+    w = collector.drain()
+    last = w.future[np.arange(len(w.length)), w.length - 1]
+    outside = ((last < low) | (last > high)).any(1)
+    np.testing.assert_array_equal(w.terminated, outside)
+    assert 0 < w.terminated.sum() < (w.length < 4).sum()  # some episodes were cut by the limit instead
