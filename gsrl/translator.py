@@ -129,24 +129,27 @@ class RunningNorm(nn.Module):
         return (x - self.mean) / self.var.clamp_min(1e-12).sqrt()
 
 
-class QuantileFeatures(nn.Module):
-    """Each o⁺ channel's empirical CDF as a normal score Φ⁻¹(rank) / ``tail`` in [-1, 1], piecewise
-    linear between quantile knots: a monotone re-encoding of a channel (a saturating sensor) leaves
-    it unchanged, so μ need not learn to undo one.
+# The normal score of the outermost knots inside the data's extremes (probabilities 0.13 % and
+# 99.87 %); 2.5 resolved the tails less in the supervised diagnosis (benchmarks/README.md, session 22)
+NORMAL_SCORE_TAIL = 3.0
 
-    The knots sit evenly in normal score, out to ±``tail`` and then the data's extremes, so a
+
+class QuantileFeatures(nn.Module):
+    """Each o⁺ channel's empirical CDF as a normal score Φ⁻¹(rank) / NORMAL_SCORE_TAIL in [-1, 1],
+    piecewise linear between quantile knots: a monotone re-encoding of a channel (a saturating
+    sensor) leaves it unchanged, so μ need not learn to undo one.
+
+    The knots sit evenly in normal score, out to ±NORMAL_SCORE_TAIL and then the data's extremes, so a
     channel's rare tails, where a saturating sensor squeezes states together, keep knots and slope
     (evenly in rank, the last 1.6 % of the data shared one linear piece and a tenth of the rows'
     spread). The knots are refit from every o⁺ kept each time the rows seen double, from
     ``first_fit`` through ``last_fit`` rows, then stay fixed so that μ's late, fine fit is not
     disturbed; before the first fit the features are 0."""
 
-    def __init__(
-        self, dim: int, knots: int = 64, first_fit: int = 64, last_fit: int = 8192, tail: float = 3.0
-    ):
+    def __init__(self, dim: int, knots: int = 64, first_fit: int = 64, last_fit: int = 8192):
         super().__init__()
-        scores = torch.linspace(-tail, tail, knots, dtype=torch.float64)
-        self.register_buffer("levels", (scores / tail).float())
+        scores = torch.linspace(-NORMAL_SCORE_TAIL, NORMAL_SCORE_TAIL, knots, dtype=torch.float64)
+        self.register_buffer("levels", (scores / NORMAL_SCORE_TAIL).float())
         self.probabilities = torch.distributions.Normal(0.0, 1.0).cdf(scores)
         self.probabilities[[0, -1]] = torch.tensor([0.0, 1.0], dtype=torch.float64)  # the extremes
         self.register_buffer("knots", torch.zeros(dim, knots))
