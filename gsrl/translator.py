@@ -141,10 +141,10 @@ class QuantileFeatures(nn.Module):
 
     The knots sit evenly in normal score, out to ±NORMAL_SCORE_TAIL and then the data's extremes, so a
     channel's rare tails, where a saturating sensor squeezes states together, keep knots and slope
-    (evenly in rank, the last 1.6 % of the data shared one linear piece and a tenth of the rows'
-    spread). The knots are refit from every o⁺ kept each time the rows seen double, from
-    ``first_fit`` through ``last_fit`` rows, then stay fixed so that μ's late, fine fit is not
-    disturbed; before the first fit the features are 0."""
+    (evenly in rank, the last 1.6 % of the data shared one linear piece, 1/63 of the range). The
+    knots are refit from every o⁺ kept each time the rows seen double, from ``first_fit`` through
+    ``last_fit`` rows, then stay fixed so that μ's late, fine fit is not disturbed; before the first
+    fit the features are 0."""
 
     def __init__(self, dim: int, knots: int = 64, first_fit: int = 64, last_fit: int = 8192):
         super().__init__()
