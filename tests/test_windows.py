@@ -9,6 +9,8 @@ from test_adaptation import ENV, PERTURBATIONS, SPEC, make_agent
 
 from gsrl.dynamics import MountainCarOracle, rollout
 from gsrl.envs import make_env
+from gsrl.specs import env_spec
+from gsrl.windows import WindowCollector
 
 
 def replay(perturbation: str, max_steps: int, seed: int, episodes: list[dict]):
@@ -122,9 +124,6 @@ def test_pairs_per_window_draws_batch_size_pairs_from_fewer_windows():
 def test_windows_know_which_steps_terminated_their_episode():
     """A window is flagged exactly when its last real step left CartPole's termination box (not
     when a time limit cut the episode): what the termination term of the loss reads."""
-    from gsrl.specs import env_spec
-    from gsrl.windows import WindowCollector
-
     spec = env_spec("CartPole-v1")
     low, high = spec.termination_box
     env = make_env("CartPole-v1", None, True, 12)  # full-state resets: many episodes end early
