@@ -321,7 +321,14 @@ class GSRLRun(TranslatorRun):
         half_range = self.translator.half_range.numpy()
         names, tolerance = self.spec.obs_names, cfg.eval.action_tolerance
         identified = identifiability(
-            self.forward_model, self.policy, validation, cfg.lookahead, half_range, names, tolerance
+            self.forward_model,
+            self.policy,
+            validation,
+            cfg.lookahead,
+            half_range,
+            names,
+            tolerance,
+            self.spec.termination_box,
         )
         floor = forward_model_floor(self.forward_model, validation, cfg.lookahead, half_range)
         self.confidence = Confidence(floor, identified["identifiability/at_risk_channels"], names, tolerance)

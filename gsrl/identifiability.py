@@ -5,6 +5,8 @@ f^k(o + δ·e_i) = f^k(o) + δ·e_i for every k ≤ λ, then μ and μ + δ·e_i
 no amount of adaptation can tell them apart. CartPole's cart position is such a channel (nothing
 in its dynamics depends on where the cart is). Whether that matters depends on π: if π's actions
 change under the same shift, the translated policy can disagree with π wherever that offset lands.
+CartPole's termination rule bounds x, and the loop uses it (gsrl.consistency.termination_term): that
+pins x's offset, not a warp of its interior, so such a channel is named apart from those at risk.
 Both figures use only f, π and transitions from before the change (no reward, no ground truth of
 the new encoding), so a run can say in its summary where it cannot work, and why.
 
@@ -90,10 +92,13 @@ def identifiability(
     half_range: np.ndarray,
     names: tuple[str, ...],
     tolerance: float,
+    termination_box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Summary entries: each channel's offset residual and π's sensitivity to it, the channels the
-    dynamics cannot pin down, those of them π depends on (where recovery can fail), and how much f's
-    λ-step rollout magnifies a start's error (where the targets are unstable)."""
+    dynamics cannot pin down, those of them π depends on and nothing pins (at risk: recovery can
+    fail there, and the label-free alarm stands), those that only the termination rule pins
+    (``termination_box``: their offset, at the box's ends, not a warp of their interior), and how
+    much f's λ-step rollout magnifies a start's error (where the targets are unstable)."""
     windows, acts, _ = lookahead_windows(data, lookahead)
     start, actions = torch.as_tensor(windows, dtype=torch.float32), torch.as_tensor(acts)
     scale = torch.as_tensor(half_range, dtype=torch.float32)
@@ -112,7 +117,18 @@ def identifiability(
             median,
         )
     ambiguous = [n for n, r in zip(names, residuals) if r < AMBIGUOUS]
-    at_risk = [n for n, r, s in zip(names, residuals, sensitivity) if r < AMBIGUOUS and s > AT_RISK]
+    finite = np.isfinite(termination_box[1]) if termination_box is not None else np.zeros(len(names), bool)
+    bounded = [n for n, b in zip(names, finite) if b]
+    read = [n for n, r, s in zip(names, residuals, sensitivity) if r < AMBIGUOUS and s > AT_RISK]
+    held = [n for n in read if n in bounded]
+    at_risk = [n for n in read if n not in bounded]
+    if held:
+        log.warning(
+            "identifiability: the dynamics carry a shift of %s along unchanged and π's actions depend on "
+            "it; only the termination rule pins it (the loop's termination term), at the ends of its "
+            "range: a warp of its interior can stay, and recovery fail there",
+            ", ".join(held),
+        )
     if at_risk:
         log.warning(
             "identifiability: the dynamics carry a shift of %s along unchanged, so no translator can pin "
@@ -124,6 +140,7 @@ def identifiability(
         **{f"identifiability/policy_sensitivity_{n}": float(s) for n, s in zip(names, sensitivity)},
         "identifiability/ambiguous_channels": ambiguous,
         "identifiability/at_risk_channels": at_risk,
+        "identifiability/termination_held_channels": held,
         "identifiability/rollout_growth_median": median,
         "identifiability/rollout_growth_p99": p99,
         "identifiability/unstable_rollout": p99 > UNSTABLE_GROWTH,

@@ -23,11 +23,12 @@ class ReadsCartPosition:
         return (obs[..., 2] + 0.5 * obs[..., 3] + 0.2 * obs[..., 0] > 0).long()
 
 
-def measure(env_id: str, policy, lookahead: int = 10) -> dict:
+def measure(env_id: str, policy, lookahead: int = 10, termination: bool = False) -> dict:
     spec = env_spec(env_id)
     data = collect_transitions(env_id, heuristic(env_id), 1500, 0.3, 1, True)
     half_range = (spec.obs_high - spec.obs_low) / 2
-    return identifiability(ORACLES[env_id](), policy, data, lookahead, half_range, spec.obs_names, 0.2)
+    box = spec.termination_box if termination else None
+    return identifiability(ORACLES[env_id](), policy, data, lookahead, half_range, spec.obs_names, 0.2, box)
 
 
 def test_cartpole_dynamics_cannot_pin_down_the_carts_offset():
@@ -49,6 +50,18 @@ def test_a_policy_that_reads_the_blind_channel_is_flagged_and_logged(caplog):
     assert found["identifiability/policy_sensitivity_x"] > 0
     assert found["identifiability/at_risk_channels"] == ["x"]
     assert "x" in caplog.text and "recovery can fail" in caplog.text
+    assert found["identifiability/termination_held_channels"] == []
+    assert "no translator can pin" in caplog.text
+
+
+def test_the_termination_rule_is_named_as_what_holds_the_carts_offset(caplog):
+    """With CartPole's termination box, x is held by the rule, not at risk (no alarm), and the log
+    says what the rule pins and what it does not."""
+    with caplog.at_level(logging.WARNING, logger="gsrl.identifiability"):
+        found = measure("CartPole-v1", ReadsCartPosition(), termination=True)
+    assert found["identifiability/at_risk_channels"] == []
+    assert found["identifiability/termination_held_channels"] == ["x"]
+    assert "termination rule" in caplog.text and "no translator can pin" not in caplog.text
 
 
 @pytest.mark.parametrize("env_id", ["MountainCar-v0", "Acrobot-v1", "Pendulum-v1"])
