@@ -152,12 +152,12 @@ def test_the_env_chooses_lookahead_and_the_command_line_wins(compose_cfg, env):
 
 
 def test_the_envs_differ_where_measured_and_the_paper_keeps_one_update(compose_cfg):
-    """The values the benchmarks chose: CartPole quadratic and without CDF features, MountainCar four
-    updates per env step; the paper preset keeps its one."""
+    """The values the benchmarks chose: CartPole quadratic, MountainCar four updates per env step,
+    both with CDF features; the paper preset keeps its one update."""
     cartpole, valley = (
         settings_from(compose_cfg(f"env={e}").adaptation) for e in ("cartpole", "mountain_car")
     )
-    assert (cartpole.scale_free_delta, cartpole.rank_input, cartpole.gradient_steps) == (1000.0, False, 1)
+    assert (cartpole.scale_free_delta, cartpole.rank_input, cartpole.gradient_steps) == (1000.0, True, 1)
     assert (valley.scale_free_delta, valley.rank_input, valley.gradient_steps) == (0.02, True, 4)
     assert settings_from(compose_cfg("env=acrobot").adaptation).circle_outputs
     assert not valley.circle_outputs and not cartpole.circle_outputs

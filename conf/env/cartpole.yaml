@@ -1,11 +1,11 @@
 id: CartPole-v1
 full_state_init: true      # training env resets uniformly over the state box of gsrl.envs (see README)
 max_episode_steps: null    # null: gymnasium's registered limit (500)
-adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; Pendulum: 50)
+adaptation_episode_steps: 50   # the env the loop trains in cuts its episodes here (null: max_episode_steps): 10× the resets, so μ sees the box's states, not mostly a balanced pole
 competent_return: 475     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's large residuals are the signal
-rank_input: false          # off: it moved which cart offset the loop settles on (x is unpinned by the dynamics)
+rank_input: true           # on since 2026-12-20: the termination term pins the cart's offset, which the CDF features once moved
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: false      # adaptation.circle_outputs here: no angles (θ itself is a channel)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
