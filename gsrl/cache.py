@@ -28,14 +28,15 @@ log = logging.getLogger(__name__)
 
 
 def policy_key(policy: DictConfig) -> dict[str, Any]:
-    """The config that determines the source policy (plus the file's hash for ``policy=sb3``): the
+    """The config that determines the source policy (plus the files' hashes for ``policy=sb3``): the
     key of every pre-change artifact trained on its transitions."""
     key = OmegaConf.to_container(policy, resolve=True)
     for unrelated in ("cache_dir", "min_return", "attempts"):  # they decide no weight of π
         key.pop(unrelated, None)
-    path = key.get("path")
-    if path and Path(path).expanduser().is_file():
-        key["sha256"] = hashlib.sha256(Path(path).expanduser().read_bytes()).hexdigest()
+    for name, hash_key in (("path", "sha256"), ("vecnormalize", "vecnormalize_sha256")):
+        path = key.get(name)
+        if path and Path(path).expanduser().is_file():
+            key[hash_key] = hashlib.sha256(Path(path).expanduser().read_bytes()).hexdigest()
     return key
 
 

@@ -101,7 +101,9 @@ def sb3_algorithm(algo: str) -> type:
 class SB3Policy:
     """Any saved SB3 model, queried through its torch policy (no per-sample numpy round trips)."""
 
-    def __init__(self, path: str | Path, algo: str, env_id: str | None = None):
+    def __init__(
+        self, path: str | Path, algo: str, env_id: str | None = None, vecnormalize: str | Path | None = None
+    ):
         path = Path(path).expanduser()
         if not path.is_file():
             raise ConfigError(f"policy.path={str(path)!r} does not exist; expected an SB3 .zip file")
@@ -121,6 +123,8 @@ class SB3Policy:
         self.n_actions = int(space.n) if isinstance(space, gym.spaces.Discrete) else 0
         if env_id is not None:
             self._check_spaces(env_id, str(path))
+        shape = self.model.observation_space.shape
+        self.normalize = ObservationNormalizer.load(vecnormalize, shape) if vecnormalize else None
 
     def _check_spaces(self, env_id: str, path: str) -> None:
         env = gym.make(env_id)
@@ -136,6 +140,8 @@ class SB3Policy:
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.normalize is not None:
+            obs = self.normalize(obs)
         actions = self.model.policy._predict(obs, deterministic=True)
         if self.n_actions:
             return actions.reshape(-1).long()
@@ -144,6 +150,49 @@ class SB3Policy:
         if self.model.policy.squash_output:
             return low + (actions.reshape(len(obs), -1) + 1) * (high - low) / 2
         return torch.maximum(torch.minimum(actions.reshape(len(obs), -1), high), low)
+
+
+class ObservationNormalizer:
+    """SB3's ``VecNormalize`` observation statistics, frozen: a π trained behind one (rl-baselines3-zoo's
+    ``normalize: true``) must read observations normalised exactly as in its training."""
+
+    def __init__(self, mean: np.ndarray, var: np.ndarray, epsilon: float, clip: float):
+        self.mean = torch.as_tensor(mean, dtype=torch.float32)
+        self.std = torch.sqrt(torch.as_tensor(var, dtype=torch.float32) + epsilon)
+        self.clip = float(clip)
+
+    @classmethod
+    def load(cls, path: str | Path, shape: tuple[int, ...]) -> ObservationNormalizer:
+        """The statistics ``VecNormalize.save`` wrote (a pickle without its venv), checked against π."""
+        import pickle
+
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        path = Path(path).expanduser()
+        if not path.is_file():
+            raise ConfigError(
+                f"policy.vecnormalize={str(path)!r} does not exist; expected a VecNormalize .pkl"
+            )
+        try:
+            with path.open("rb") as file:
+                stats = pickle.load(file)
+        except Exception as exc:  # a pickle of anything, or no pickle at all
+            raise ConfigError(
+                f"policy.vecnormalize={str(path)!r} cannot be unpickled ({type(exc).__name__})"
+            ) from None
+        if not isinstance(stats, VecNormalize) or not hasattr(stats.obs_rms, "mean"):
+            raise ConfigError(f"policy.vecnormalize={str(path)!r} is not a VecNormalize of a Box observation")
+        if not stats.norm_obs:  # reward-only normalisation leaves π's inputs as they are
+            return cls(np.zeros(shape), np.ones(shape), 0.0, np.inf)
+        if stats.obs_rms.mean.shape != shape:
+            raise ConfigError(
+                f"policy.vecnormalize={str(path)!r} normalises observations of shape "
+                f"{stats.obs_rms.mean.shape}, but policy.path's model reads {shape}"
+            )
+        return cls(stats.obs_rms.mean, stats.obs_rms.var, stats.epsilon, stats.clip_obs)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip)
 
 
 def quiet_logger():

@@ -121,3 +121,66 @@ def test_a_saved_sac_acts_with_continuous_actions_in_the_env_box(tmp_path):
     expected, _ = policy.model.predict(obs, deterministic=True)
     np.testing.assert_allclose(actions.numpy(), expected, rtol=1e-5, atol=1e-5)
     assert np.abs(actions.numpy()).max() <= 2
+
+
+@pytest.fixture(scope="module")
+def vecnormalize(tmp_path_factory):
+    """VecNormalize statistics as rl-baselines3-zoo saves them beside a model (``normalize: true``)."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    root = tmp_path_factory.mktemp("vecnormalize")
+    for env_id, name in ((ENV, "mountain_car.pkl"), ("CartPole-v1", "cartpole.pkl")):
+        venv = VecNormalize(make_vec_env(env_id, n_envs=2, seed=0), clip_obs=2.0)
+        venv.reset()
+        for _ in range(300):  # random steps move the running mean and variance off (0, 1)
+            venv.step(np.array([venv.action_space.sample() for _ in range(2)]))
+        venv.save(root / name)
+    import pickle
+
+    (root / "not_vecnormalize.pkl").write_bytes(pickle.dumps({"mean": 0.0}))
+    return root
+
+
+def test_a_policy_trained_behind_vecnormalize_reads_what_it_was_trained_on(zips, vecnormalize):
+    """π's inputs are SB3's own ``normalize_obs`` of the observation, clip included, so its actions
+    are those of ``predict`` on them; the statistics are far from the identity, so this can fail."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    policy = SB3Policy(zips / "ppo.zip", "PPO", env_id=ENV, vecnormalize=vecnormalize / "mountain_car.pkl")
+    stats = VecNormalize.load(vecnormalize / "mountain_car.pkl", make_vec_env(ENV, n_envs=2))
+    obs = np.random.default_rng(0).uniform([-1.2, -0.07], [0.6, 0.07], (64, 2)).astype(np.float32)
+    expected = stats.normalize_obs(obs)
+    assert np.abs(expected - obs).max() > 0.5 and np.abs(expected).max() == pytest.approx(2.0)
+    np.testing.assert_allclose(policy.normalize(torch.as_tensor(obs)).numpy(), expected, rtol=1e-5, atol=1e-5)
+    actions, _ = policy.model.predict(expected, deterministic=True)
+    assert policy.act(torch.as_tensor(obs)).tolist() == actions.tolist()
+
+
+@pytest.mark.parametrize(
+    "name, expected",
+    [
+        ("missing.pkl", "does not exist"),
+        ("not_vecnormalize.pkl", "is not a VecNormalize"),
+        ("cartpole.pkl", "shape (4,)"),
+    ],
+)
+def test_a_bad_vecnormalize_is_one_line_naming_the_key(zips, vecnormalize, name, expected):
+    with pytest.raises(ConfigError) as info:
+        SB3Policy(zips / "ppo.zip", "PPO", env_id=ENV, vecnormalize=vecnormalize / name)
+    message = _one_line(info)
+    assert message.startswith("policy.vecnormalize=") and expected in message
+
+
+def test_the_statistics_are_part_of_the_policys_cache_key(vecnormalize, zips):
+    """Artifacts trained on π's transitions (f) must not be reused across π's normalisations."""
+    from omegaconf import OmegaConf
+
+    from gsrl.cache import policy_key
+
+    def key(stats: str) -> dict:
+        cfg = {"path": str(zips / "ppo.zip"), "algo": "PPO", "vecnormalize": str(vecnormalize / stats)}
+        return policy_key(OmegaConf.create(cfg))
+
+    assert key("mountain_car.pkl")["vecnormalize_sha256"] != key("cartpole.pkl")["vecnormalize_sha256"]
