@@ -54,7 +54,7 @@ def train(env_id: str, name: str, seed: int, out: Path) -> SB3Policy:
     n_envs, steps, normalize, hyperparams = ZOO[env_id, name]
     env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
     if normalize:
-        env = VecNormalize(env, gamma=hyperparams["gamma"])
+        env = VecNormalize(env, gamma=hyperparams.get("gamma", 0.99))  # SB3's default gamma
     model = ALGOS[name]("MlpPolicy", env, seed=seed, device="cpu", **hyperparams)
     model.learn(steps)
     model.save(out / f"{name}.zip")
