@@ -180,16 +180,18 @@ class ObservationNormalizer:
             raise ConfigError(
                 f"policy.vecnormalize={str(path)!r} cannot be unpickled ({type(exc).__name__})"
             ) from None
-        if not isinstance(stats, VecNormalize) or not hasattr(stats.obs_rms, "mean"):
-            raise ConfigError(f"policy.vecnormalize={str(path)!r} is not a VecNormalize of a Box observation")
-        if not stats.norm_obs:  # reward-only normalisation leaves π's inputs as they are
+        fields = vars(stats) if isinstance(stats, VecNormalize) else {}  # without its venv, getattr recurses
+        if not fields.get("norm_obs", True):  # reward-only normalisation leaves π's inputs as they are
             return cls(np.zeros(shape), np.ones(shape), 0.0, np.inf)
-        if stats.obs_rms.mean.shape != shape:
+        rms = fields.get("obs_rms")
+        if not hasattr(rms, "mean"):
+            raise ConfigError(f"policy.vecnormalize={str(path)!r} is not a VecNormalize of a Box observation")
+        if rms.mean.shape != shape:
             raise ConfigError(
                 f"policy.vecnormalize={str(path)!r} normalises observations of shape "
-                f"{stats.obs_rms.mean.shape}, but policy.path's model reads {shape}"
+                f"{rms.mean.shape}, but policy.path's model reads {shape}"
             )
-        return cls(stats.obs_rms.mean, stats.obs_rms.var, stats.epsilon, stats.clip_obs)
+        return cls(rms.mean, rms.var, fields["epsilon"], fields["clip_obs"])
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip)

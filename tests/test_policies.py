@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import zipfile
 
 import gymnasium as gym
@@ -136,8 +137,7 @@ def vecnormalize(tmp_path_factory):
         for _ in range(300):  # random steps move the running mean and variance off (0, 1)
             venv.step(np.array([venv.action_space.sample() for _ in range(2)]))
         venv.save(root / name)
-    import pickle
-
+    VecNormalize(make_vec_env(ENV, n_envs=2), norm_obs=False).save(root / "rewards_only.pkl")
     (root / "not_vecnormalize.pkl").write_bytes(pickle.dumps({"mean": 0.0}))
     return root
 
@@ -184,3 +184,10 @@ def test_the_statistics_are_part_of_the_policys_cache_key(vecnormalize, zips):
         return policy_key(OmegaConf.create(cfg))
 
     assert key("mountain_car.pkl")["vecnormalize_sha256"] != key("cartpole.pkl")["vecnormalize_sha256"]
+
+
+def test_statistics_that_normalise_only_rewards_leave_the_observations_alone(zips, vecnormalize):
+    """``norm_obs=False`` (the zoo's reward-only setting): π was trained on raw observations."""
+    policy = SB3Policy(zips / "ppo.zip", "PPO", env_id=ENV, vecnormalize=vecnormalize / "rewards_only.pkl")
+    obs = torch.tensor([[-1.1, 0.06], [0.5, -0.06]])
+    assert torch.equal(policy.normalize(obs), obs)
