@@ -19,11 +19,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
-from gsrl.policies import SB3Policy
+from gsrl.policies import SB3Policy, sb3_algorithm
 from gsrl.source import source_return
 
 # rl-baselines3-zoo, hyperparams/{ppo,a2c}.yml (schedules as constants): (n_envs, steps, normalize, values)
@@ -46,7 +45,7 @@ ZOO = {
         use_rms_prop=True, normalize_advantage=False, learning_rate=7e-4, use_sde=True,
         policy_kwargs=dict(log_std_init=-2, ortho_init=False))),
 }  # fmt: skip
-ALGOS = {"PPO": PPO, "A2C": A2C}
+ALGOS = ("PPO", "A2C")
 
 
 def train(env_id: str, name: str, seed: int, out: Path) -> SB3Policy:
@@ -55,11 +54,12 @@ def train(env_id: str, name: str, seed: int, out: Path) -> SB3Policy:
     env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
     if normalize:
         env = VecNormalize(env, gamma=hyperparams.get("gamma", 0.99))  # SB3's default gamma
-    model = ALGOS[name]("MlpPolicy", env, seed=seed, device="cpu", **hyperparams)
+    model = sb3_algorithm(name)("MlpPolicy", env, seed=seed, device="cpu", **hyperparams)
     model.learn(steps)
     model.save(out / f"{name}.zip")
-    stats = out / f"{name}_vecnormalize.pkl" if normalize else None
-    if stats:
+    stats = None
+    if normalize:
+        stats = out / f"{name}_vecnormalize.pkl"
         env.save(stats)
     return SB3Policy(out / f"{name}.zip", name, env_id, vecnormalize=stats)
 
