@@ -34,9 +34,10 @@ from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
-# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (0.05 until 2026-12-18: warped sensors were
-# declared wrongly at residuals of 0.02-0.05; benchmarks/README.md, "Without ground truth")
-FIT_SLACK, FIT_FLOOR = 3.0, 0.02
+# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (0.05 until 2026-12-18, 0.02 until 2026-12-20:
+# near misses by κ — held-out mixing sensors, noisy chains — were declared at residuals of 0.01-0.02
+# with the oracle; benchmarks/README.md, "Without ground truth")
+FIT_SLACK, FIT_FLOOR = 3.0, 0.01
 # ... and never above FIT_MOST: an f whose own residual is a large share of the data's spread admits
 # wrong fits too (Acrobot's learned f, floor 0.30: a wrong mode at residuals 0.24-0.42 was declared
 # at 17 evaluations, 1 with a cap of 0.2, none at 0.15; the logged MountainCar learned-f runs, floors
