@@ -65,3 +65,13 @@ def exp_shear(obs: np.ndarray) -> np.ndarray:
     y = np.expm1(1.5 * z)
     y[1:] = y[1:] + 0.3 * y[:-1]
     return y
+
+
+def cubic_turn(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = Q (z + 0.4 z³): each channel stretched at its tails by a cubic, then turned by a seeded
+    rotation Q (orthogonal), so every sensor reads every channel. Added on 2026-12-20 as a held-out
+    check of the label-free fit threshold (``FIT_FLOOR`` 0.01), after it was chosen."""
+    centre, half, _, _ = _parts(len(obs))
+    turn, _ = np.linalg.qr(np.random.default_rng(SEED - len(obs)).normal(size=(len(obs), len(obs))))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    return turn @ (z + 0.4 * z**3)
