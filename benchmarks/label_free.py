@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gsrl.confidence import FIT_FLOOR, STABLE, STREAK, fit_allowance
+from gsrl.confidence import FIT_FLOOR, FIT_SLACK, STABLE, STREAK, fit_allowance
 from gsrl.report import Job, configurations, job_dirs, read_job
 
 
@@ -29,7 +29,7 @@ def declarations(rows: list[dict]) -> list[bool]:
     flags, streak = [], 0
     for r in rows:
         residual, drift = r.get("label_free/residual", math.nan), r.get("label_free/drift", math.nan)
-        allowed = fit_allowance(r.get("label_free/floor", 0.0), FIT_FLOOR)
+        allowed = fit_allowance(r.get("label_free/floor", 0.0), FIT_FLOOR, FIT_SLACK)
         met = residual <= allowed and drift <= STABLE and r.get("label_free/alarm") == 0.0
         streak = streak + 1 if met else 0
         flags.append(streak >= STREAK)

@@ -1,9 +1,10 @@
 """The label-free declaration under other thresholds, re-derived from logged runs (no rerun needed).
 
-    python benchmarks/label_free_thresholds.py 'LABEL=DIR[,DIR...]' ... [--floors 0.05 0.02]
+    python benchmarks/label_free_thresholds.py 'LABEL=DIR[,DIR...]' ... [--floors 0.05 0.02] [--slack 3]
 
 Each evaluation's declaration is recomputed by benchmarks/label_free.py's rule from the logged
-``label_free/*`` signals, once per ``FIT_FLOOR`` given (the other constants as in gsrl.confidence):
+``label_free/*`` signals, once per ``FIT_FLOOR`` given, with ``FIT_SLACK`` = ``--slack`` (the
+other constants as in gsrl.confidence):
 per group of dirs, the declaring evaluations and the wrong ones, the runs with a wrong declaration,
 and the recovered runs declared at the end (recall).
 """
@@ -29,9 +30,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("groups", nargs="+", help="LABEL=DIR[,DIR...]")
     parser.add_argument("--floors", nargs="+", type=float, default=[0.05, 0.02])
+    parser.add_argument("--slack", type=float, default=3.0, help="FIT_SLACK (3 until 2026-12-20)")
     args = parser.parse_args()
+    lf.FIT_SLACK = args.slack
     groups = {g.split("=", 1)[0]: lf.finished_jobs(g.split("=", 1)[1].split(",")) for g in args.groups}
-    header = " | ".join(f"FIT_FLOOR {f}: declared (wrong) | runs wrong | recall" for f in args.floors)
+    rule = f"{args.slack:g} × floor +"
+    header = " | ".join(f"{rule} {f}: declared (wrong) | runs wrong | recall" for f in args.floors)
     print(f"| group | {header} |\n|---|" + "---|---|---|" * len(args.floors))
     for label, jobs in groups.items():
         cells = []

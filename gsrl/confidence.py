@@ -34,10 +34,11 @@ from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
-# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (0.05 until 2026-12-18, 0.02 until 2026-12-20:
-# near misses by κ — held-out mixing sensors, noisy chains — were declared at residuals of 0.01-0.02
-# with the oracle; benchmarks/README.md, "Without ground truth")
-FIT_SLACK, FIT_FLOOR = 3.0, 0.01
+# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (3 × floor + 0.05 until 2026-12-18, + 0.02
+# until 2026-12-20: near misses by κ were declared at residuals of 0.01-0.02 with the oracle, on mixing
+# sensors, and at 3-5 × floor with a learned f, on noisy ones, where a right μ sits at ~1.5 × floor;
+# benchmarks/README.md, "Without ground truth")
+FIT_SLACK, FIT_FLOOR = 2.0, 0.01
 # ... and never above FIT_MOST: an f whose own residual is a large share of the data's spread admits
 # wrong fits too (Acrobot's learned f, floor 0.30: a wrong mode at residuals 0.24-0.42 was declared
 # at 17 evaluations, 1 with a cap of 0.2, none at 0.15; the logged MountainCar learned-f runs, floors
@@ -67,10 +68,10 @@ def forward_model_floor(f: ForwardModel, data: Transitions, lookahead: int, half
     return float(scale_free_rmse((pred - truth).reshape(-1, d), truth.reshape(-1, d)))
 
 
-def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR) -> float:
-    """The residual up to which the acting member fits as well as f allows: FIT_SLACK × f's own
+def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR, slack: float = FIT_SLACK) -> float:
+    """The residual up to which the acting member fits as well as f allows: ``slack`` × f's own
     ``floor`` + ``fit_floor``, capped at FIT_MOST, above which f cannot vouch for any fit."""
-    return min(FIT_SLACK * floor + fit_floor, FIT_MOST)
+    return min(slack * floor + fit_floor, FIT_MOST)
 
 
 def ramp(value: float, zero: float, one: float) -> float:

@@ -99,8 +99,8 @@ def test_a_channel_pi_reads_but_f_cannot_pin_down_keeps_the_alarm_on():
 
 
 def test_a_forward_model_too_coarse_to_vouch_for_a_fit_declares_nothing():
-    """With f's own floor at 0.3 of the spread (Acrobot's learned f), a residual that 3 × floor would
-    admit but that is above FIT_MOST does not fit, so the run is not declared; the true dynamics'
+    """With f's own floor at 0.3 of the spread (Acrobot's learned f), a residual that FIT_SLACK × floor
+    would admit but that is above FIT_MOST does not fit, so the run is not declared; the true dynamics'
     floor (0) keeps the allowance at FIT_FLOOR."""
     agent = make_agent("swap_scale", population=3)
     for _ in range(210):  # a few updates: a residual between FIT_MOST and 3 × 0.3
