@@ -15,8 +15,8 @@ before the change — at every evaluation:
 
 ``label_free/confidence`` is the weakest of the three terms, each in [0, 1]; ``label_free/declared``
 holds once all three have been 1, with the **ambiguity alarm** off, at ``STREAK`` evaluations in a
-row. The thresholds were chosen on heuristic π + oracle runs and checked on held-out DQN π runs
-(benchmarks/README.md, "Without ground truth"). The alarm stands while a distinct
+row. The thresholds were chosen on logged runs against their ground truth and checked on runs
+that took no part (benchmarks/README.md, "Without ground truth"). The alarm stands while a distinct
 member is nearly as consistent as the acting one (a symmetry the dynamics cannot break), or π reads
 a channel the dynamics do not pin down (gsrl.identifiability).
 """
