@@ -70,7 +70,7 @@ def exp_shear(obs: np.ndarray) -> np.ndarray:
 def cubic_turn(obs: np.ndarray) -> np.ndarray:
     """o⁺ = Q (z + 0.4 z³): each channel stretched at its tails by a cubic, then turned by a seeded
     rotation Q (orthogonal), so every sensor reads every channel. Added on 2026-12-20 as a held-out
-    check of the label-free fit threshold (``FIT_FLOOR`` 0.01), after it was chosen."""
+    check of the label-free fit allowance, after ``FIT_FLOOR`` 0.01 was chosen."""
     centre, half, _, _ = _parts(len(obs))
     turn, _ = np.linalg.qr(np.random.default_rng(SEED - len(obs)).normal(size=(len(obs), len(obs))))
     z = (np.asarray(obs, dtype=np.float64) - centre) / half

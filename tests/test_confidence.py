@@ -103,7 +103,7 @@ def test_a_forward_model_too_coarse_to_vouch_for_a_fit_declares_nothing():
     would admit but that is above FIT_MOST does not fit, so the run is not declared; the true dynamics'
     floor (0) keeps the allowance at FIT_FLOOR."""
     agent = make_agent("swap_scale", population=3)
-    for _ in range(210):  # a few updates: a residual between FIT_MOST and 3 × 0.3
+    for _ in range(210):  # a few updates: a residual between FIT_MOST and FIT_SLACK × 0.3
         agent.step()
     coarse = Confidence(0.3, [], ("position", "velocity"), 0.2)
     for steps in (210, 210, 210):
