@@ -72,6 +72,11 @@ def cubic_turn(obs: np.ndarray) -> np.ndarray:
     rotation Q (orthogonal), so every sensor reads every channel. Added on 2026-12-20 as a held-out
     check of the label-free fit allowance, after ``FIT_FLOOR`` 0.01 was chosen."""
     centre, half, _, _ = _parts(len(obs))
-    turn, _ = np.linalg.qr(np.random.default_rng(SEED - len(obs)).normal(size=(len(obs), len(obs))))
     z = (np.asarray(obs, dtype=np.float64) - centre) / half
-    return turn @ (z + 0.4 * z**3)
+    return _turn(len(obs)) @ (z + 0.4 * z**3)
+
+
+@cache
+def _turn(width: int) -> np.ndarray:
+    """cubic_turn's seeded rotation for this width, drawn once (the function runs at every env step)."""
+    return np.linalg.qr(np.random.default_rng(SEED - width).normal(size=(width, width)))[0]
