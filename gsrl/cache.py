@@ -69,8 +69,10 @@ def cached_artifact(
     key: dict[str, Any],
     filename: str,
     build: Callable[[Path], None],
+    earlier: dict[str, Any] | None = None,
 ) -> Path:
-    """Return ``<cache>/<kind>/<hash>/<filename>``, building it once (atomically) if missing."""
+    """Return ``<cache>/<kind>/<hash>/<filename>``, building it once (atomically) if missing; an
+    entry cached under the ``earlier`` key (the form the key took before) is adopted, not rebuilt."""
     root = writable_dir(Path(cache_dir).expanduser() / kind, "cache_dir")
     digest = config_hash(key)
     final = root / digest
@@ -80,6 +82,11 @@ def cached_artifact(
     with FileLock(str(root / f"{digest}.lock")):
         if (final / filename).exists():  # built by another job while we waited
             log.info("cache: using %s/%s, built by another job", kind, digest)
+            return final / filename
+        old = None if earlier is None else config_hash(earlier)
+        if old is not None and (root / old / filename).exists():
+            os.symlink(old, final, target_is_directory=True)  # one atomic step: both keys, one entry
+            log.info("cache: using %s/%s (its earlier key), now also %s", kind, old, digest)
             return final / filename
         for stale in root.glob(f".tmp-{digest}-*"):  # left by a killed builder: we hold the lock
             shutil.rmtree(stale, ignore_errors=True)

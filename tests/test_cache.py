@@ -37,6 +37,19 @@ def test_builds_once_then_reuses(tmp_path):
     assert json.loads((first.parent / "key.json").read_text()) == key
 
 
+def test_an_entry_under_the_earlier_key_is_adopted_not_rebuilt(tmp_path):
+    """A key whose form changed keeps its entry: the new key links to it, and both stay valid."""
+    build = CountingBuild()
+    old, new = {"hyperparams": "{'lr': 0.1}"}, {"hyperparams": {"lr": 0.1}}
+    first = cached_artifact(tmp_path, "policy", old, "model.zip", build)
+    adopted = cached_artifact(tmp_path, "policy", new, "model.zip", build, earlier=old)
+    again = cached_artifact(tmp_path, "policy", new, "model.zip", build)
+    assert build.calls == 1
+    assert adopted.read_text() == again.read_text() == "artifact" and adopted.resolve() == first.resolve()
+    assert cached_artifact(tmp_path, "policy", old, "model.zip", build) == first
+    assert build.calls == 1
+
+
 def test_different_keys_get_different_dirs(tmp_path):
     """Any change to the key (even nested) is a different artifact."""
     build = CountingBuild()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from omegaconf import OmegaConf
 
 from gsrl.errors import ConfigError
 from gsrl.source import CHECK_FILE, trained_sb3
@@ -45,3 +46,10 @@ def test_a_cached_policy_is_checked_against_a_stricter_min_return_before_use(tmp
         record.unlink()  # an entry cached before checks existed: evaluated now
     with pytest.raises(ConfigError, match=r"policy\.min_return=475\.0 is not reached"):
         train(tmp_path, min_return=475.0)
+
+
+def test_the_key_of_a_policy_does_not_depend_on_the_order_of_its_hyperparams(tmp_path):
+    """A config reloaded with its keys in another order (summary.json sorts them) finds the same policy."""
+    trained_sb3("CartPole-v1", 0, 300, OmegaConf.create(TINY), str(tmp_path))
+    trained_sb3("CartPole-v1", 0, 300, OmegaConf.create(dict(reversed(TINY.items()))), str(tmp_path))
+    assert len(list((tmp_path / "policy").glob("*/model.zip"))) == 1
