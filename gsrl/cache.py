@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from filelock import FileLock
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from gsrl.files import writable_dir
 
@@ -40,9 +40,17 @@ def policy_key(policy: DictConfig) -> dict[str, Any]:
     return key
 
 
+def plain(value: Any) -> Any:
+    """A key's value as JSON can hold it: a config as its container (so its key order never counts),
+    anything else as its str."""
+    if isinstance(value, DictConfig | ListConfig):
+        return OmegaConf.to_container(value, resolve=True)
+    return str(value)
+
+
 def config_hash(key: dict[str, Any]) -> str:
     """Stable short hash of a JSON-able config."""
-    blob = json.dumps(key, sort_keys=True, default=str).encode()
+    blob = json.dumps(key, sort_keys=True, default=plain).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
@@ -95,7 +103,7 @@ def cached_artifact(
         try:
             with preserved_rngs():  # a run's numbers must not depend on whether the cache was warm
                 build(tmp / filename)
-            (tmp / "key.json").write_text(json.dumps(key, indent=2, sort_keys=True, default=str))
+            (tmp / "key.json").write_text(json.dumps(key, indent=2, sort_keys=True, default=plain))
             os.replace(tmp, final)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -17,7 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from gsrl.cache import cached_artifact
 from gsrl.errors import ConfigError
@@ -132,13 +132,11 @@ def trained_sb3(
     attempts: int = 3,
 ) -> SB3Policy:
     """The cached source policy for this exact configuration, trained (and checked) on first use."""
-    config = isinstance(hyperparams, DictConfig)
-    plain = OmegaConf.to_container(hyperparams, resolve=True) if config else hyperparams
-    key = {"env_id": env_id, "seed": seed, "timesteps": timesteps, "hyperparams": plain}
+    key = {"env_id": env_id, "seed": seed, "timesteps": timesteps, "hyperparams": hyperparams}
     if algo != "DQN":  # DQN's keys predate the other algorithms: their cached policies stay valid
         key["algo"] = algo
     # until 2026-12-20 a config's hyperparams entered the key as their str, in the config's key order
-    earlier = {**key, "hyperparams": str(plain)} if config else None
+    earlier = {**key, "hyperparams": str(hyperparams)} if isinstance(hyperparams, DictConfig) else None
     if attempts < 1:
         raise ConfigError(f"policy.attempts={attempts} is invalid: must be an integer >= 1")
     build = train_competent(env_id, algo, seed, timesteps, hyperparams, min_return, attempts)

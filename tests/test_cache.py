@@ -7,6 +7,7 @@ import multiprocessing as mp
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from gsrl.cache import cached_artifact, config_hash
 from gsrl.errors import ConfigError
@@ -84,6 +85,7 @@ def test_config_hash_is_stable_and_order_insensitive():
     assert h == config_hash({"b": {"c": [1, 2]}, "a": 1})
     assert h != config_hash({"a": 1, "b": {"c": [2, 1]}})
     assert len(h) == 16 and int(h, 16) >= 0
+    assert config_hash({"a": 1, "b": OmegaConf.create({"c": [1, 2]})}) == h  # a config hashes as its values
 
 
 def test_unwritable_cache_dir_is_a_config_error(tmp_path):
