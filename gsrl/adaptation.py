@@ -11,6 +11,7 @@ old observation.
 from __future__ import annotations
 
 import copy
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -38,14 +39,17 @@ from gsrl.dynamics import ForwardModel, collect_transitions, forward_model_error
 from gsrl.envs import training_env
 from gsrl.evaluation import Actor, Evaluator
 from gsrl.identifiability import identifiability
-from gsrl.optim import FusedAdam
+from gsrl.optim import FusedAdam, clip_member_gradients
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.population import Population
+from gsrl.reflections import REFLECT_EVERY, choose_reflections, reflected_residuals, sign_patterns
 from gsrl.runner import TranslatorRun
 from gsrl.settings import AdaptationSettings, Targets, resolve_auto
 from gsrl.specs import EnvSpec
 from gsrl.translator import Translator, translator_for
 from gsrl.windows import WindowBuffer, WindowCollector
+
+log = logging.getLogger(__name__)
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
 SPREAD_EVERY = 250  # env steps between measurements of each member's spread over the buffer
@@ -106,6 +110,7 @@ class GSRL:
             *action_layout(env.action_space),
         )
         self.collector = WindowCollector(env, lookahead, seed)
+        self.patterns = sign_patterns(translator.centre.shape[0])
         self.updates = 0
         self.last_losses: dict[str, float] = {}
 
@@ -151,6 +156,27 @@ class GSRL:
                 self.train(self.s.gradient_steps)
         if self.env_steps % SPREAD_EVERY == 0 and self.buffer.size > 0:
             self.measure_spread()
+        if (
+            self.s.reflections
+            and self.env_steps % REFLECT_EVERY == 0
+            and self.buffer.size >= self.s.learning_starts
+        ):
+            self.reflect()
+
+    def reflect(self) -> None:
+        """Members that a mirror image of their translation makes clearly more consistent take it."""
+        residuals = reflected_residuals(self, self.patterns)
+        for member, signs in choose_reflections(residuals, self.patterns).items():
+            self.population.reflect(member, signs)
+            flipped = [i for i, sign in enumerate(signs.tolist()) if sign < 0]
+            log.info(
+                "reflection at env step %d: member %d negates old channels %s (residual %.3g -> %.3g)",
+                self.env_steps,
+                member,
+                flipped,
+                residuals[member, 0],
+                residuals[member, 1:].min(),
+            )
 
     @torch.no_grad()
     def measure_spread(self) -> None:
@@ -204,6 +230,8 @@ class GSRL:
             raise Diverged(f"non-finite loss at env step {self.env_steps}: {total.tolist()}")
         if self.s.lr_final is not None:
             self.optimiser.param_groups[0]["lr"] = self.s.lr + (self.s.lr_final - self.s.lr) * self.progress
+        if self.s.max_grad_norm is not None:
+            clip_member_gradients(list(self.translator.mu.parameters()), self.s.max_grad_norm)
         self.optimiser.step()
         self.updates += 1
         self.population.follow()
@@ -360,6 +388,7 @@ class GSRLRun(TranslatorRun):
             **evaluator.evaluate(translate),
             **self.agent.last_losses,
             "population/selected": member,
+            "population/reflections": self.agent.population.reflections,
         }
         return metrics, evaluator.translated_actor(translate)
 

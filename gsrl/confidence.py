@@ -56,6 +56,24 @@ def scale_free_rmse(residual: torch.Tensor, values: torch.Tensor) -> torch.Tenso
     return (residual / spread).pow(2).mean((-2, -1)).sqrt()
 
 
+def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.ndarray, np.ndarray]:
+    """A probe of the buffer from a generator of its own: up to ``windows`` windows (W,) and one
+    future step in each (W, 1)."""
+    idx = rng.integers(0, buffer.size, min(windows, buffer.size))
+    k = (rng.random((len(idx), 1)) * buffer.length[idx, None]).astype(np.int64)
+    return idx, k
+
+
+def probe_residuals(
+    agent: Any, x0: torch.Tensor, y: torch.Tensor, idx: np.ndarray, k: np.ndarray
+) -> torch.Tensor:
+    """How consistent each set of start translations x0 (B, W, d; old units) is with its futures y
+    (B, W, d; normalised) under f through the probe windows' actions: scale-free RMS, (B,)."""
+    rollouts = window_rollouts(agent.forward_model, x0, agent.buffer.actions[idx], k)
+    target = gather_targets(agent.translator, rollouts, k)
+    return scale_free_rmse(y - target, y)
+
+
 @torch.no_grad()
 def forward_model_floor(f: ForwardModel, data: Transitions, lookahead: int, half_range: np.ndarray) -> float:
     """f's own scale-free λ-step residual from true old starts on held-out old data: how consistent a
@@ -149,14 +167,11 @@ class Confidence:
         buf, tr = agent.buffer, agent.translator
         if buf.size == 0:
             return None
-        rng = np.random.default_rng(PROBE_SEED)  # its own generator: the loop's draws are untouched
-        idx = rng.integers(0, buf.size, min(PROBE_WINDOWS, buf.size))
-        k = (rng.random((len(idx), 1)) * buf.length[idx, None]).astype(np.int64)
-        start = torch.from_numpy(buf.start[idx])
-        x0 = tr(start)  # (P, W, d) old units
-        target = gather_targets(tr, window_rollouts(agent.forward_model, x0, buf.actions[idx], k), k)
+        # its own generator: the loop's draws are untouched
+        idx, k = draw_probe(buf, np.random.default_rng(PROBE_SEED), PROBE_WINDOWS)
+        x0 = tr(torch.from_numpy(buf.start[idx]))  # (P, W, d) old units
         y = tr.encode(torch.from_numpy(buf.future[idx, k[:, 0]]))  # (P, W, d) normalised
-        residuals = scale_free_rmse(y - target, y).numpy()
+        residuals = probe_residuals(agent, x0, y, idx, k).numpy()
         actions = np.stack([self.action_codes(agent.policy, x0[m]) for m in range(tr.members)])
         return residuals, actions, tr.to_normalised(x0)
 

@@ -80,3 +80,13 @@ def direct_fused_adam() -> bool:
         for key in ("step", "exp_avg", "exp_avg_sq"):
             require_equal(mine.state[a][key], ref.state[b][key], f"torch._fused_adam_'s {key}")
     return True
+
+
+@torch.no_grad()
+def clip_member_gradients(params: list[torch.Tensor], limit: float) -> None:
+    """Scale each member's gradient (the parameters' first dimension) down to norm ``limit`` where it
+    is larger: one member's runaway step cannot throw its fit away, and the others are untouched."""
+    norms = torch.stack([p.grad.flatten(1).pow(2).sum(1) for p in params]).sum(0).sqrt()
+    scale = (limit / norms.clamp_min(1e-12)).clamp(max=1.0)
+    for p in params:
+        p.grad.mul_(scale.view(-1, *([1] * (p.grad.dim() - 1))))

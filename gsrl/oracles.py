@@ -211,7 +211,9 @@ class AcrobotOracle(NumpyOracle):
         return np.stack([dt1, dt2, ddt1, ddt2], axis=-1)
 
     def step_state(self, s: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """One env step on states (θ1, θ2, θ̇1, θ̇2), angles unwrapped."""
+        """One env step on states (θ1, θ2, θ̇1, θ̇2), angles unwrapped. Velocities are clipped to the
+        env's box as gymnasium does, but a translated start already beyond it is not pulled back in:
+        there the clip would make f flat in μ's velocities and hide how wrong they are."""
         torque = self.torques[np.asarray(action, dtype=np.int64)]
         h = self.dt
         k1 = self._derivs(s, torque)
@@ -219,7 +221,8 @@ class AcrobotOracle(NumpyOracle):
         k3 = self._derivs(s + h / 2 * k2, torque)
         k4 = self._derivs(s + h * k3, torque)
         ns = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        limits = np.array([np.inf, np.inf, self.max_vel_1, self.max_vel_2])
+        box = np.maximum([self.max_vel_1, self.max_vel_2], np.abs(s[..., 2:]))
+        limits = np.concatenate([np.full(s.shape[:-1] + (2,), np.inf), box], -1)
         return np.clip(ns, -limits, limits)
 
     def step(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:

@@ -38,7 +38,7 @@ class Population:
         members = translator.members
         self.running_loss = torch.full((members,), float("inf"))
         self.member_age = torch.zeros(members, dtype=torch.long)
-        self.selected = self.restarts = 0
+        self.selected = self.restarts = self.reflections = 0
 
     @torch.no_grad()
     def follow(self) -> None:
@@ -82,6 +82,22 @@ class Population:
         self.member_age[stuck] = 0
         self.restarts += int(stuck.sum())
 
+    @torch.no_grad()
+    def reflect(self, member: int, signs: torch.Tensor) -> None:
+        """Negate the old channels that ``signs`` (d,) marks with −1 in ``member``'s translations
+        (gsrl.reflections): μ's output layer and its copies, the decoder's input layer so that it
+        reconstructs as before, and their Adam momenta; its running score starts afresh."""
+        tr = self.translator
+        outputs = [tr.mu.w2, tr.mu.b2, *(m for shadow in self.shadows for m in (shadow.w2, shadow.b2))]
+        for weight in outputs:
+            weight[member] *= signs
+        tr.mu_inv.w1[member] *= signs[:, None]
+        for p, flip in ((tr.mu.w2, signs), (tr.mu.b2, signs), (tr.mu_inv.w1, signs[:, None])):
+            if "exp_avg" in self.optimiser.state.get(p, {}):
+                self.optimiser.state[p]["exp_avg"][member] *= flip
+        self.running_loss[member] = float("inf")
+        self.reflections += 1
+
     def state_dict(self) -> dict[str, Any]:
         """Scores, ages, the acting member and the acting copy's weights (for checkpoints)."""
         return {
@@ -90,9 +106,11 @@ class Population:
             "member_age": self.member_age,
             "selected": self.selected,
             "restarts": self.restarts,
+            "reflections": self.reflections,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.acting_mu.load_state_dict(state["acting_mu"])
         self.running_loss, self.member_age = state["running_loss"], state["member_age"]
         self.selected, self.restarts = state["selected"], state["restarts"]
+        self.reflections = state["reflections"]

@@ -66,6 +66,13 @@ class AdaptationSettings:
     selection_margin: float = 0.1  # switch the acting member only if another is this much better
     reinit_ratio: float = 2.0  # restart members whose running score > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
+    # every 500 env steps a member may take a mirror image of its translation (old channels negated)
+    # that is clearly more consistent: a move gradient steps cannot make (gsrl.reflections);
+    # robust.yaml takes the env's value (Acrobot's unforced dynamics are mirror-symmetric)
+    reflections: bool = False
+    # each member's μ gradient is scaled down to this norm where larger (null: never): on Acrobot a
+    # member's norm grew 0.05 → 2,000 within 50 updates and its fit collapsed; robust.yaml takes the env's
+    max_grad_norm: float | None = None
     # π acts through a Polyak average of μ at this rate per update (0: through μ itself) | auto:
     # LEARNED_F_ACTING_AVERAGE with a learned f, whose errors make μ's fit jitter; 0 with an exact one.
     acting_average: float | int | str = "auto"  # int: 0 from the command line
@@ -94,6 +101,9 @@ def check(s: AdaptationSettings) -> None:
     _require(0 <= s.selection_margin < 1, "selection_margin", s.selection_margin, "must be in [0, 1)")
     _require(s.huber_delta > 0, "huber_delta", s.huber_delta, "must be > 0")
     _require(s.scale_free_delta > 0, "scale_free_delta", s.scale_free_delta, "must be > 0")
+    norm = s.max_grad_norm
+    finite = norm is None or (norm > 0 and math.isfinite(norm))
+    _require(finite, "max_grad_norm", norm, "must be null or a finite number > 0")
     _require(s.reinit_ratio >= 0, "reinit_ratio", s.reinit_ratio, "must be >= 0 (0: never restart)")
     scale_free = s.scale_free_loss
     _require(isinstance(scale_free, bool) or scale_free == "auto", "scale_free_loss", scale_free, _AUTO_BOOL)

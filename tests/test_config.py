@@ -128,7 +128,14 @@ def test_robust_preset_is_the_schemas_defaults(compose_cfg):
     assert settings_from(compose_cfg().adaptation) == AdaptationSettings()
 
 
-ENV_CHOSEN = {"scale_free_delta": 0.5, "rank_input": True, "gradient_steps": 3, "circle_outputs": True}
+ENV_CHOSEN = {
+    "scale_free_delta": 0.5,
+    "rank_input": True,
+    "gradient_steps": 3,
+    "circle_outputs": True,
+    "reflections": True,
+    "max_grad_norm": 0.5,
+}
 
 
 @pytest.mark.parametrize("key", sorted(ENV_CHOSEN))
@@ -147,7 +154,7 @@ def test_the_env_chooses_lookahead_and_the_command_line_wins(compose_cfg, env):
     """λ is the env's (Acrobot's f grows errors too fast for 10), so env=X alone picks it; a sweep's
     lookahead=... wins."""
     own = OmegaConf.load(CONF / "env" / f"{env}.yaml").lookahead
-    assert compose_cfg(f"env={env}").lookahead == own == (3 if env == "acrobot" else 10)
+    assert compose_cfg(f"env={env}").lookahead == own == (1 if env == "acrobot" else 10)
     assert compose_cfg(f"env={env}", "lookahead=6").lookahead == 6
 
 
@@ -159,8 +166,10 @@ def test_the_envs_differ_where_measured_and_the_paper_keeps_one_update(compose_c
     )
     assert (cartpole.scale_free_delta, cartpole.rank_input, cartpole.gradient_steps) == (1000.0, True, 1)
     assert (valley.scale_free_delta, valley.rank_input, valley.gradient_steps) == (0.02, True, 4)
-    assert settings_from(compose_cfg("env=acrobot").adaptation).circle_outputs
-    assert not valley.circle_outputs and not cartpole.circle_outputs
+    acrobot = settings_from(compose_cfg("env=acrobot").adaptation)
+    assert acrobot.circle_outputs and acrobot.reflections and acrobot.max_grad_norm == 1.0
+    for other in (valley, cartpole):
+        assert not other.circle_outputs and not other.reflections and other.max_grad_norm is None
     assert settings_from(compose_cfg("adaptation=paper").adaptation).gradient_steps == 1
 
 

@@ -11,7 +11,7 @@ import torch
 import torch.optim.adam as torch_adam  # by name: torch.optim hides its submodule
 
 from gsrl.fastpaths import fast_paths, forget
-from gsrl.optim import FusedAdam, direct_fused_adam
+from gsrl.optim import FusedAdam, clip_member_gradients, direct_fused_adam
 from gsrl.translator import Translator
 
 REAL_KERNEL = torch._fused_adam_
@@ -133,3 +133,22 @@ def test_fused_adam_falls_back_to_torchs_own_step(monkeypatch, redecide, caplog,
     assert not fast_paths()["fused_adam"]
     assert _steps_of(ours, own_steps) == _steps_of(theirs, own_steps) == 6
     assert "fast path fused_adam is off" in caplog.text
+
+
+def test_clip_member_gradients_scales_only_the_members_above_the_limit():
+    """Each member's gradient over all parameters is scaled to norm ``limit`` where larger, keeping
+    its direction; a member within it is left bit for bit."""
+    gen = torch.Generator().manual_seed(0)
+    grads = [torch.randn(3, 4, 2, generator=gen), torch.randn(3, 2, generator=gen)]
+    norms = torch.stack([g.flatten(1).pow(2).sum(1) for g in grads]).sum(0).sqrt()
+    wanted = torch.tensor([0.5, 100.0, 2.0])  # within, runaway, just above
+    grads = [g * (wanted / norms).view(-1, *([1] * (g.dim() - 1))) for g in grads]
+    params = [torch.zeros_like(g, requires_grad=True) for g in grads]
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g.clone()
+    clip_member_gradients(params, 1.0)
+    after = torch.stack([p.grad.flatten(1).pow(2).sum(1) for p in params]).sum(0).sqrt()
+    torch.testing.assert_close(after, torch.tensor([0.5, 1.0, 1.0]))
+    for p, g in zip(params, grads, strict=True):
+        assert torch.equal(p.grad[0], g[0])
+        torch.testing.assert_close(p.grad[1:], g[1:] / wanted[1:].view(-1, *([1] * (g.dim() - 1))))

@@ -58,6 +58,18 @@ def test_acrobot_oracle_clips_velocities_like_gymnasium():
     np.testing.assert_allclose(pred, nxt, rtol=0, atol=1e-9)
 
 
+def test_acrobot_oracle_keeps_a_start_beyond_the_velocity_box_beyond_it():
+    """A translated start faster than the box may stay beyond it (clipped at its own speed, not
+    pulled back to the box), so f is not flat there; it never gets faster than the larger of the two."""
+    rng = np.random.default_rng(0)
+    box = np.array([4 * np.pi, 9 * np.pi])
+    starts = np.concatenate([rng.uniform(-np.pi, np.pi, (2000, 2)), rng.uniform(-3, 3, (2000, 2)) * box], 1)
+    nxt = AcrobotOracle().step_state(starts, rng.integers(0, 3, 2000))
+    beyond = np.abs(nxt[:, 2:]) > box
+    assert beyond.sum() > 100
+    assert (np.abs(nxt[:, 2:]) <= np.maximum(box, np.abs(starts[:, 2:]))).all()
+
+
 @pytest.mark.parametrize("env_id", ORACLE_ENVS)
 def test_oracle_rollout_follows_gymnasium_trajectories(env_id):
     """λ = 20 oracle steps from the exact start stay within 1e-6 of gymnasium's own trajectory."""

@@ -8,3 +8,5 @@ scale_free_delta: ${env.scale_free_delta}
 rank_input: ${env.rank_input}
 gradient_steps: ${env.gradient_steps}
 circle_outputs: ${env.circle_outputs}
+reflections: ${env.reflections}
+max_grad_norm: ${env.max_grad_norm}

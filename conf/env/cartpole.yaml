@@ -8,6 +8,8 @@ scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's lar
 rank_input: true           # on since 2026-12-20: the termination term pins the cart's offset, which the CDF features once moved
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: false      # adaptation.circle_outputs here: no angles (θ itself is a channel)
+reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
+max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
   timesteps: 50000
   hyperparams:

@@ -8,6 +8,8 @@ scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the s
 rank_input: true           # adaptation.rank_input here: μ reads (and half the members reconstruct) each channel's CDF
 gradient_steps: 4          # adaptation.gradient_steps here: at 1-2, 10,000 steps leave a mixing or warped sensor's fit unfinished
 circle_outputs: false      # adaptation.circle_outputs here: no angles
+reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
+max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, MountainCar-v0
   timesteps: 120000
   hyperparams:

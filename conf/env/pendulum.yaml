@@ -15,6 +15,8 @@ scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the s
 rank_input: false          # off: affine 0/3 with it, 1/3 without (agreements 0.54-0.78 against up to 0.96)
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: false      # adaptation.circle_outputs here: off, as measured (10/10 without); not measured with the oracle
+reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
+max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
 sac:                       # policy=sac: rl-baselines3-zoo's sac.yml, Pendulum-v1
   timesteps: 20000
   hyperparams:

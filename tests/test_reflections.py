@@ -1,0 +1,85 @@
+"""Reflections: a member on the mirror image of the right translation takes it; a right one never does."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from test_adaptation import make_agent
+
+from gsrl.reflections import REFLECT_GAIN, choose_reflections, reflected_residuals, sign_patterns
+
+
+def test_sign_patterns_are_every_pattern_but_the_identity():
+    patterns = sign_patterns(3)
+    assert patterns.shape == (7, 3) and not (patterns == 1).all(1).any()
+    assert len({tuple(p.tolist()) for p in patterns}) == 7 and set(patterns.flatten().tolist()) == {-1.0, 1.0}
+
+
+def test_a_reflection_negates_the_channels_and_the_decoder_follows():
+    """μ's output (and its acting copy) is negated on the marked channels, the decoder reconstructs
+    the negated translation as it did the old one, Adam's momentum turns with the weights, and the
+    member's running score starts afresh; the other members are untouched."""
+    agent = make_agent("swap_scale", population=3, acting_average=0.1, learning_starts=20)
+    for _ in range(60):
+        agent.step()
+    tr, pop = agent.translator, agent.population
+    obs = torch.from_numpy(agent.buffer.start[:32])
+    before, acting_before = tr.encode(obs), pop.acting_mu(tr.standardise(obs))
+    rebuilt = tr.mu_inv(before)
+    momentum = agent.optimiser.state[tr.mu.w2]["exp_avg"].clone()
+    signs = torch.tensor([-1.0, 1.0])
+    pop.reflect(1, signs)
+    after = tr.encode(obs)
+    torch.testing.assert_close(after[1], before[1] * signs)
+    torch.testing.assert_close(pop.acting_mu(tr.standardise(obs))[1], acting_before[1] * signs)
+    torch.testing.assert_close(after[[0, 2]], before[[0, 2]])
+    torch.testing.assert_close(tr.mu_inv(after), rebuilt)
+    torch.testing.assert_close(agent.optimiser.state[tr.mu.w2]["exp_avg"][1], momentum[1] * signs)
+    assert torch.isinf(pop.running_loss[1]) and torch.isfinite(pop.running_loss[[0, 2]]).all()
+    assert pop.reflections == 1
+
+
+def linear_member(agent, member: int, signs: torch.Tensor, eps: float = 1e-3) -> None:
+    """Make ``member`` translate the identity sensor into ``signs`` × the truth (normalised units): a
+    tanh layer in its linear range undoing the input's standardisation."""
+    tr = agent.translator
+    norm, dims = tr.input_norm, tr.centre.shape[0]
+    with torch.no_grad():
+        for p in (tr.mu.w1, tr.mu.b1, tr.mu.w2, tr.mu.b2):
+            p[member] = 0.0
+        tr.mu.w1[member, :dims, :dims] = eps * torch.eye(dims)
+        tr.mu.w2[member, :dims, :dims] = torch.diag(norm.var.sqrt() / tr.half_range / eps * signs)
+        tr.mu.b2[member, 0] = (norm.mean - tr.centre) / tr.half_range * signs
+
+
+def test_the_mirror_image_takes_the_reflection_and_the_truth_does_not():
+    """With the true dynamics, a member translating into the truth negated takes exactly that
+    reflection and becomes the truth; the member on the truth takes none."""
+    agent = make_agent("identity", population=2, learning_starts=100_000)  # no training
+    for _ in range(400):
+        agent.step()
+    mirror = torch.tensor([-1.0, 1.0])
+    linear_member(agent, 0, torch.ones(2))
+    linear_member(agent, 1, mirror)
+    patterns = sign_patterns(2)
+    residuals = reflected_residuals(agent, patterns)
+    assert residuals[0, 0] < 0.01 and residuals[0, 1:].min() > 0.2  # MountainCar has no mirror symmetry
+    chosen = choose_reflections(residuals, patterns)
+    assert list(chosen) == [1] and torch.equal(chosen[1], mirror)
+    assert residuals[1, 1:].min() < REFLECT_GAIN * residuals[1, 0]
+    agent.population.reflect(1, chosen[1])
+    obs = torch.from_numpy(agent.buffer.start[:64])
+    torch.testing.assert_close(agent.translator.encode(obs)[1], agent.translator.encode(obs)[0])
+
+
+def test_trying_reflections_changes_nothing_the_loop_uses():
+    """The probe draws from its own generator and trains nothing."""
+    plain, tried = make_agent("swap_scale", reflections=False), make_agent("swap_scale", reflections=False)
+    for step in range(300):
+        plain.step()
+        tried.step()
+        if step % 100 == 99:
+            reflected_residuals(tried, tried.patterns)
+    assert plain.rng.bit_generator.state == tried.rng.bit_generator.state
+    for a, b in zip(plain.translator.parameters(), tried.translator.parameters(), strict=True):
+        assert np.array_equal(a.detach().numpy(), b.detach().numpy())
