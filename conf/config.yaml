@@ -9,11 +9,12 @@ defaults:
   - adaptation: robust
   - logger: wandb
   - method: gsrl
+  - optional env_forward_model: ${env}_${forward_model}   # an env's values for one f (acrobot_oracle)
   - _self_
   - experiment: null   # a preset of conf/experiment/ (paper figures, tuning), over everything above
 
 seed: 0            # seeds the adaptation run (translator init, exploration, env resets, sampling)
-lookahead: ${env.lookahead}   # λ: forward-model steps per target (appendix A); each env's own (10; Acrobot 3)
+lookahead: ${env.lookahead}   # λ: forward-model steps per target (appendix A); each env's own (10; Acrobot 3, with the oracle 1)
 beta: 1.0          # β: weight of the decoder's reconstruction loss (equation 9)
 steps: 10000       # adaptation budget in real env steps
 eval_every: 500    # env steps between evaluations

@@ -154,8 +154,28 @@ def test_the_env_chooses_lookahead_and_the_command_line_wins(compose_cfg, env):
     """λ is the env's (Acrobot's f grows errors too fast for 10), so env=X alone picks it; a sweep's
     lookahead=... wins."""
     own = OmegaConf.load(CONF / "env" / f"{env}.yaml").lookahead
-    assert compose_cfg(f"env={env}").lookahead == own == (1 if env == "acrobot" else 10)
+    assert compose_cfg(f"env={env}").lookahead == own == (3 if env == "acrobot" else 10)
     assert compose_cfg(f"env={env}", "lookahead=6").lookahead == 6
+
+
+@pytest.mark.parametrize("env", ["mountain_car", "cartpole", "acrobot", "pendulum"])
+def test_acrobot_with_the_oracle_takes_its_own_values_and_the_command_line_wins(compose_cfg, env):
+    """conf/env_forward_model/acrobot_oracle.yaml specialises Acrobot with the true dynamics (λ = 1,
+    reflections, the clip); the learned f and every other env keep their env's values."""
+    for forward_model in ("oracle", "learned"):
+        cfg = compose_cfg(f"env={env}", f"forward_model={forward_model}")
+        s = settings_from(cfg.adaptation)
+        special = env == "acrobot" and forward_model == "oracle"
+        own = OmegaConf.load(CONF / "env" / f"{env}.yaml")
+        assert cfg.lookahead == (1 if special else own.lookahead)
+        assert (s.reflections, s.max_grad_norm) == ((True, 1.0) if special else (False, None))
+    override = compose_cfg(
+        "env=acrobot", "forward_model=oracle", "lookahead=3", "adaptation.max_grad_norm=null"
+    )
+    assert override.lookahead == 3 and settings_from(override.adaptation).max_grad_norm is None
+    assert not settings_from(
+        compose_cfg("env=acrobot", "forward_model=oracle", "adaptation=paper").adaptation
+    ).reflections
 
 
 def test_the_envs_differ_where_measured_and_the_paper_keeps_one_update(compose_cfg):
@@ -166,8 +186,7 @@ def test_the_envs_differ_where_measured_and_the_paper_keeps_one_update(compose_c
     )
     assert (cartpole.scale_free_delta, cartpole.rank_input, cartpole.gradient_steps) == (1000.0, True, 1)
     assert (valley.scale_free_delta, valley.rank_input, valley.gradient_steps) == (0.02, True, 4)
-    acrobot = settings_from(compose_cfg("env=acrobot").adaptation)
-    assert acrobot.circle_outputs and acrobot.reflections and acrobot.max_grad_norm == 1.0
+    assert settings_from(compose_cfg("env=acrobot").adaptation).circle_outputs
     for other in (valley, cartpole):
         assert not other.circle_outputs and not other.reflections and other.max_grad_norm is None
     assert settings_from(compose_cfg("adaptation=paper").adaptation).gradient_steps == 1

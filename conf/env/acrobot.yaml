@@ -3,13 +3,13 @@ full_state_init: true      # training env resets uniformly over the state box of
 max_episode_steps: null    # null: gymnasium's registered limit (500)
 adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; Pendulum, CartPole: 50)
 competent_return: -100     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
-lookahead: 1               # λ here: f's rollouts grow errors ×128 (p99) by 3 steps and ×2,325 by 10; with reflections and the clip, λ = 1 recovered, λ = 3 unmeasured
+lookahead: 3               # λ here: f's rollouts grow errors ×128 (p99) by 3 steps and ×2,325 by 10; at 10 μ inflated its velocities (with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 rank_input: false          # off, as on Pendulum (cos/sin channels); not measured in the loop here
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: true       # adaptation.circle_outputs here: μ's (cos, sin) pairs on the unit circle (without: μ inflated them, f being bounded)
-reflections: true          # adaptation.reflections here: the unforced double pendulum is mirror-symmetric, and μ settled on the mirror image
-max_grad_norm: 1.0         # adaptation.max_grad_norm here: a member's μ gradient norm ran from 0.05 to 2,000 in 50 updates and its fit collapsed
+reflections: false         # adaptation.reflections here (on with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
+max_grad_norm: null        # adaptation.max_grad_norm here (1.0 with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
   timesteps: 100000
   hyperparams:
