@@ -42,7 +42,13 @@ from gsrl.identifiability import identifiability
 from gsrl.optim import FusedAdam, clip_member_gradients
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.population import Population
-from gsrl.reflections import REFLECT_EVERY, choose_reflections, reflected_residuals, sign_patterns
+from gsrl.reflections import (
+    REFLECT_EVERY,
+    choose_reflections,
+    mirror_rival,
+    reflected_residuals,
+    sign_patterns,
+)
 from gsrl.runner import TranslatorRun
 from gsrl.settings import AdaptationSettings, Targets, resolve_auto
 from gsrl.specs import EnvSpec
@@ -164,10 +170,21 @@ class GSRL:
             self.reflect()
 
     def reflect(self) -> None:
-        """Members that a mirror image of their translation makes clearly more consistent take it."""
-        residuals = reflected_residuals(self, self.patterns)
+        """Members that a mirror image of their translation makes clearly more consistent take it;
+        where the acting member's is about as consistent, a member becomes it (gsrl.reflections)."""
+        residuals, translations = reflected_residuals(self, self.patterns)
+        pop = self.population
+        rival = mirror_rival(residuals, self.patterns, pop.selected, pop.running_loss, translations)
+        if rival is not None:
+            pop.mirror_into(pop.selected, *rival)
+            log.info(
+                "mirror rival at env step %d: member %d is member %d's mirror",
+                self.env_steps,
+                rival[0],
+                pop.selected,
+            )
         for member, signs in choose_reflections(residuals, self.patterns).items():
-            self.population.reflect(member, signs)
+            pop.reflect(member, signs)
             flipped = [i for i, sign in enumerate(signs.tolist()) if sign < 0]
             log.info(
                 "reflection at env step %d: member %d negates old channels %s (residual %.3g -> %.3g)",
@@ -389,6 +406,7 @@ class GSRLRun(TranslatorRun):
             **self.agent.last_losses,
             "population/selected": member,
             "population/reflections": self.agent.population.reflections,
+            "population/mirrors": self.agent.population.mirrors,
         }
         return metrics, evaluator.translated_actor(translate)
 

@@ -38,7 +38,7 @@ class Population:
         members = translator.members
         self.running_loss = torch.full((members,), float("inf"))
         self.member_age = torch.zeros(members, dtype=torch.long)
-        self.selected = self.restarts = self.reflections = 0
+        self.selected = self.restarts = self.reflections = self.mirrors = 0
 
     @torch.no_grad()
     def follow(self) -> None:
@@ -98,6 +98,23 @@ class Population:
         self.running_loss[member] = float("inf")
         self.reflections += 1
 
+    @torch.no_grad()
+    def mirror_into(self, source: int, target: int, signs: torch.Tensor) -> None:
+        """Overwrite ``target`` with a copy of ``source`` (weights, their copies, Adam's moments), then
+        reflect it by ``signs``: both hypotheses train side by side and selection decides."""
+        tr = self.translator
+        for module in (tr.mu, tr.mu_inv, *self.shadows):
+            for p in module.parameters():
+                p[target] = p[source]
+        for p in tr.parameters():
+            state = self.optimiser.state.get(p, {})
+            for key in ("exp_avg", "exp_avg_sq"):
+                if key in state:
+                    state[key][target] = state[key][source]
+        self.member_age[target] = 0
+        self.reflect(target, signs)
+        self.mirrors += 1
+
     def state_dict(self) -> dict[str, Any]:
         """Scores, ages, the acting member and the acting copy's weights (for checkpoints)."""
         return {
@@ -107,10 +124,11 @@ class Population:
             "selected": self.selected,
             "restarts": self.restarts,
             "reflections": self.reflections,
+            "mirrors": self.mirrors,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.acting_mu.load_state_dict(state["acting_mu"])
         self.running_loss, self.member_age = state["running_loss"], state["member_age"]
         self.selected, self.restarts = state["selected"], state["restarts"]
-        self.reflections = state["reflections"]
+        self.reflections, self.mirrors = state["reflections"], state["mirrors"]

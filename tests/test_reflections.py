@@ -6,7 +6,14 @@ import numpy as np
 import torch
 from test_adaptation import make_agent
 
-from gsrl.reflections import REFLECT_GAIN, choose_reflections, reflected_residuals, sign_patterns
+from gsrl.reflections import (
+    MIRROR_LEARNED,
+    REFLECT_GAIN,
+    choose_reflections,
+    mirror_rival,
+    reflected_residuals,
+    sign_patterns,
+)
 
 
 def test_sign_patterns_are_every_pattern_but_the_identity():
@@ -62,7 +69,7 @@ def test_the_mirror_image_takes_the_reflection_and_the_truth_does_not():
     linear_member(agent, 0, torch.ones(2))
     linear_member(agent, 1, mirror)
     patterns = sign_patterns(2)
-    residuals = reflected_residuals(agent, patterns)
+    residuals, _ = reflected_residuals(agent, patterns)
     assert residuals[0, 0] < 0.01 and residuals[0, 1:].min() > 0.2  # MountainCar has no mirror symmetry
     chosen = choose_reflections(residuals, patterns)
     assert list(chosen) == [1] and torch.equal(chosen[1], mirror)
@@ -83,3 +90,48 @@ def test_trying_reflections_changes_nothing_the_loop_uses():
     assert plain.rng.bit_generator.state == tried.rng.bit_generator.state
     for a, b in zip(plain.translator.parameters(), tried.translator.parameters(), strict=True):
         assert np.array_equal(a.detach().numpy(), b.detach().numpy())
+
+
+def test_mirror_into_makes_a_reflected_copy_of_the_source():
+    """The target translates as the source's mirror image, reconstructs o⁺ as the source does, carries
+    its Adam moments (momentum turned with the weights), and starts a fresh score and age; the others
+    are untouched."""
+    agent = make_agent("swap_scale", population=3, acting_average=0.1, learning_starts=20)
+    for _ in range(60):
+        agent.step()
+    tr, pop = agent.translator, agent.population
+    obs = torch.from_numpy(agent.buffer.start[:32])
+    before = tr.encode(obs)
+    second_moment = agent.optimiser.state[tr.mu.w1]["exp_avg_sq"].clone()
+    signs = torch.tensor([1.0, -1.0])
+    pop.mirror_into(0, 2, signs)
+    after = tr.encode(obs)
+    torch.testing.assert_close(after[2], before[0] * signs)
+    torch.testing.assert_close(
+        pop.acting_mu(tr.standardise(obs))[2], pop.acting_mu(tr.standardise(obs))[0] * signs
+    )
+    torch.testing.assert_close(tr.mu_inv(after)[2], tr.mu_inv(before)[0])
+    torch.testing.assert_close(after[:2], before[:2])
+    torch.testing.assert_close(agent.optimiser.state[tr.mu.w1]["exp_avg_sq"][2], second_moment[0])
+    assert torch.isinf(pop.running_loss[2]) and pop.member_age[2] == 0 and pop.mirrors == 1
+
+
+def test_mirror_rival_keeps_an_equally_consistent_mirror_image_once():
+    """A learned acting member whose best reflection is about as consistent gets a rival: the worst
+    member (a fresh one first). Not when a member already holds that image, not when the image is
+    clearly worse, not before the acting member has learned."""
+    patterns = sign_patterns(2)
+    translations = torch.randn(4, 64, 2, generator=torch.Generator().manual_seed(0))
+    scores = torch.tensor([0.05, 0.9, 0.7, float("inf")])
+    residuals = torch.tensor([[0.05, 0.5, 0.055, 0.6], *[[1.0, 1.0, 1.0, 1.0]] * 3])
+    chosen = mirror_rival(residuals, patterns, 0, scores, translations)
+    assert chosen is not None and chosen[0] == 3 and torch.equal(chosen[1], patterns[1])
+    held = translations.clone()
+    held[2] = translations[0] * patterns[1]
+    assert mirror_rival(residuals, patterns, 0, scores, held) is None
+    worse = residuals.clone()
+    worse[0, 1:] = torch.tensor([0.5, 0.1, 0.6])
+    assert mirror_rival(worse, patterns, 0, scores, translations) is None
+    unlearned = residuals.clone()
+    unlearned[0] = torch.tensor([MIRROR_LEARNED, 0.5, MIRROR_LEARNED, 0.6])
+    assert mirror_rival(unlearned, patterns, 0, scores, translations) is None
