@@ -405,9 +405,10 @@ class GSRLRun(TranslatorRun):
             **evaluator.evaluate(translate),
             **self.agent.last_losses,
             "population/selected": member,
-            "population/reflections": self.agent.population.reflections,
-            "population/mirrors": self.agent.population.mirrors,
         }
+        if self.agent.s.reflections:  # their counts; a run without them keeps its columns
+            pop = self.agent.population
+            metrics |= {"population/reflections": pop.reflections, "population/mirrors": pop.mirrors}
         return metrics, evaluator.translated_actor(translate)
 
     def state_dict(self) -> dict[str, Any]:
