@@ -67,8 +67,9 @@ class AdaptationSettings:
     reinit_ratio: float = 2.0  # restart members whose running score > ratio × the best (0: never)
     reinit_patience: int = 1000  # updates a member gets after a (re)start before it can be restarted
     # every 500 env steps a member may take a mirror image of its translation (old channels negated)
-    # that is clearly more consistent: a move gradient steps cannot make (gsrl.reflections);
-    # robust.yaml takes the env's value (Acrobot's unforced dynamics are mirror-symmetric)
+    # that is clearly more consistent, a move gradient steps cannot make, and the acting member's
+    # about as consistent image is kept as a rival member (gsrl.reflections; method=gsrl only);
+    # robust.yaml takes the env's value (on for Acrobot with the oracle: its mirror symmetry)
     reflections: bool = False
     # each member's μ gradient is scaled down to this norm where larger (null: never): on Acrobot a
     # member's norm grew 0.05 → 2,000 within 50 updates and its fit collapsed; robust.yaml takes the env's
