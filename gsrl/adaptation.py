@@ -11,7 +11,6 @@ old observation.
 from __future__ import annotations
 
 import copy
-import logging
 from pathlib import Path
 from typing import Any
 
@@ -42,20 +41,12 @@ from gsrl.identifiability import identifiability
 from gsrl.optim import FusedAdam, clip_member_gradients
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.population import Population
-from gsrl.reflections import (
-    REFLECT_EVERY,
-    choose_reflections,
-    mirror_rival,
-    reflected_residuals,
-    sign_patterns,
-)
+from gsrl.reflections import REFLECT_EVERY, reflect, sign_patterns
 from gsrl.runner import TranslatorRun
 from gsrl.settings import AdaptationSettings, Targets, resolve_auto
 from gsrl.specs import EnvSpec
 from gsrl.translator import Translator, translator_for
 from gsrl.windows import WindowBuffer, WindowCollector
-
-log = logging.getLogger(__name__)
 
 FORWARD_MODEL_VALIDATION_STEPS = 2_000
 SPREAD_EVERY = 250  # env steps between measurements of each member's spread over the buffer
@@ -167,33 +158,7 @@ class GSRL:
             and self.env_steps % REFLECT_EVERY == 0
             and self.buffer.size >= self.s.learning_starts
         ):
-            self.reflect()
-
-    def reflect(self) -> None:
-        """Members that a mirror image of their translation makes clearly more consistent take it;
-        where the acting member's is about as consistent, a member becomes it (gsrl.reflections)."""
-        residuals, translations = reflected_residuals(self, self.patterns)
-        pop = self.population
-        rival = mirror_rival(residuals, self.patterns, pop.selected, pop.running_loss, translations)
-        if rival is not None:
-            pop.mirror_into(pop.selected, *rival)
-            log.info(
-                "mirror rival at env step %d: member %d is member %d's mirror",
-                self.env_steps,
-                rival[0],
-                pop.selected,
-            )
-        for member, signs in choose_reflections(residuals, self.patterns).items():
-            pop.reflect(member, signs)
-            flipped = [i for i, sign in enumerate(signs.tolist()) if sign < 0]
-            log.info(
-                "reflection at env step %d: member %d negates old channels %s (residual %.3g -> %.3g)",
-                self.env_steps,
-                member,
-                flipped,
-                residuals[member, 0],
-                residuals[member, 1:].min(),
-            )
+            reflect(self)
 
     @torch.no_grad()
     def measure_spread(self) -> None:

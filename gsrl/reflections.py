@@ -23,12 +23,15 @@ truth can fit the torque's effect, its mirror image cannot.
 from __future__ import annotations
 
 import itertools
+import logging
 from typing import Any
 
 import numpy as np
 import torch
 
 from gsrl.confidence import draw_probe, probe_residuals
+
+log = logging.getLogger(__name__)
 
 REFLECT_EVERY = 500  # env steps between tries
 REFLECT_WINDOWS = 256  # buffered windows each try is judged on
@@ -90,3 +93,30 @@ def mirror_rival(
     worst = scores.clone()
     worst[acting] = -float("inf")
     return int(torch.argmax(torch.nan_to_num(worst, posinf=1e30))), signs
+
+
+def reflect(agent: Any) -> None:
+    """One try: members that a mirror image of their translation makes clearly more consistent take
+    it; where the acting member's is about as consistent, a member becomes it."""
+    residuals, translations = reflected_residuals(agent, agent.patterns)
+    pop = agent.population
+    rival = mirror_rival(residuals, agent.patterns, pop.selected, pop.running_loss, translations)
+    if rival is not None:
+        pop.mirror_into(pop.selected, *rival)
+        log.info(
+            "mirror rival at env step %d: member %d is member %d's mirror",
+            agent.env_steps,
+            rival[0],
+            pop.selected,
+        )
+    for member, signs in choose_reflections(residuals, agent.patterns).items():
+        pop.reflect(member, signs)
+        flipped = [i for i, sign in enumerate(signs.tolist()) if sign < 0]
+        log.info(
+            "reflection at env step %d: member %d negates old channels %s (residual %.3g -> %.3g)",
+            agent.env_steps,
+            member,
+            flipped,
+            residuals[member, 0],
+            residuals[member, 1:].min(),
+        )
