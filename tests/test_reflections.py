@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import torch
 from test_adaptation import make_agent
 
 from gsrl.reflections import (
+    CONTRAST_Z,
     MIRROR_LEARNED,
+    MIRROR_RIVAL,
     REFLECT_GAIN,
+    action_contrast,
+    action_evidence,
+    best_patterns,
     choose_reflections,
     mirror_rival,
+    mirrored_actions,
     reflected_residuals,
     sign_patterns,
 )
@@ -71,7 +78,9 @@ def test_the_mirror_image_takes_the_reflection_and_the_truth_does_not():
     patterns = sign_patterns(2)
     residuals, _ = reflected_residuals(agent, patterns)
     assert residuals[0, 0] < 0.01 and residuals[0, 1:].min() > 0.2  # MountainCar has no mirror symmetry
-    chosen = choose_reflections(residuals, patterns)
+    signs, gains = best_patterns(residuals, patterns)
+    undecided = torch.zeros(2)
+    chosen = choose_reflections(residuals[:, 0], gains, signs, undecided, undecided)
     assert list(chosen) == [1] and torch.equal(chosen[1], mirror)
     assert residuals[1, 1:].min() < REFLECT_GAIN * residuals[1, 0]
     agent.population.reflect(1, chosen[1])
@@ -135,3 +144,53 @@ def test_mirror_rival_keeps_an_equally_consistent_mirror_image_once():
     unlearned = residuals.clone()
     unlearned[0] = torch.tensor([MIRROR_LEARNED, 0.5, MIRROR_LEARNED, 0.6])
     assert mirror_rival(unlearned, patterns, 0, scores, translations) is None
+
+
+def test_mirrored_actions_reflect_about_the_middle_of_the_space():
+    assert mirrored_actions(gym.spaces.Discrete(3), np.array([[0], [1], [2]])).tolist() == [[2], [1], [0]]
+    assert mirrored_actions(gym.spaces.Discrete(2, start=1), np.array([1, 2])).tolist() == [2, 1]
+    box = gym.spaces.Box(np.array([-2.0], np.float32), np.array([1.0], np.float32))
+    np.testing.assert_allclose(mirrored_actions(box, np.array([[-2.0], [0.5]], np.float32)), [[1.0], [-1.5]])
+
+
+def test_the_action_contrast_says_which_actions_explain_a_translation():
+    """With the true dynamics the right translation's transitions are those of the actions taken
+    (c ≈ 0, tightly); had the buffer stored the mirrored actions, they are their mirror's (c ≈ 1)."""
+    agent = make_agent("identity", population=1, learning_starts=100_000)
+    for _ in range(400):
+        agent.step()
+    linear_member(agent, 0, torch.ones(2))
+    idx = np.arange(agent.buffer.size)
+    start = agent.translator.encode(torch.from_numpy(agent.buffer.start[idx]))
+    future = agent.translator.encode(torch.from_numpy(agent.buffer.future[idx, 0]))
+    c, se = action_contrast(agent, start, future, idx)
+    assert abs(float(c[0])) < 0.02 and float(se[0]) < 0.05
+    both = torch.tensor([[-1.0, -1.0]])  # no symmetry of MountainCar: its contrast decides nothing
+    own, reflected = action_evidence(agent, both)
+    assert own[0] < -CONTRAST_Z and abs(reflected[0]) < CONTRAST_Z
+    agent.buffer.actions[:] = mirrored_actions(agent.action_space, agent.buffer.actions)
+    c, se = action_contrast(agent, start, future, idx)
+    assert abs(float(c[0]) - 1) < 0.02 and float(se[0]) < 0.05
+    own, reflected = action_evidence(agent, both)
+    assert own[0] > CONTRAST_Z and abs(reflected[0]) < CONTRAST_Z
+
+
+def test_the_actions_decide_a_reflection_the_residuals_cannot():
+    """A learned member takes its reflection where the actions say it is the mirror image, even when
+    the reflection is no more consistent, and only then: not where they are undecided, whatever the
+    residuals say. A member that has not learned follows the residuals. An acting member the
+    actions do not lean against gets no rival."""
+    signs = torch.tensor([[-1.0, 1.0]] * 5)
+    gains = torch.tensor([1.1, 0.5, 0.5, 1.1, MIRROR_RIVAL + 0.05])
+    decided = CONTRAST_Z + 0.5
+    own = torch.tensor([decided, -decided, 1.0, decided, decided])
+    reflected = torch.tensor([-decided, decided, -1.0, 1.0, -decided])
+    learned = torch.full((5,), MIRROR_LEARNED / 2)
+    assert list(choose_reflections(learned, gains, signs, own, reflected)) == [0]
+    assert list(choose_reflections(torch.full((5,), 1.0), gains, signs, own, reflected)) == [1, 2]
+    patterns = sign_patterns(2)
+    residuals = torch.tensor([[0.05, 0.5, 0.055, 0.6], *[[1.0, 1.0, 1.0, 1.0]] * 3])
+    translations = torch.randn(4, 64, 2, generator=torch.Generator().manual_seed(0))
+    scores = torch.tensor([0.05, 0.9, 0.7, float("inf")])
+    assert mirror_rival(residuals, patterns, 0, scores, translations) is not None
+    assert mirror_rival(residuals, patterns, 0, scores, translations, leans_mirror=False) is None
