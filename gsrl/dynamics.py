@@ -438,6 +438,11 @@ def split_by_episode(data: Transitions, holdout: float) -> tuple[Transitions, Tr
     return pick(train), pick(~train)
 
 
+# How :func:`fit` trains, in every pre-change model's cache key: a model cached by another recipe
+# (before 2026-12-23: a constant rate) is rebuilt, not served under today's settings.
+FIT_RECIPE = "adam+cosine"
+
+
 def fit(
     build: Callable[[], Model],
     tensors: tuple[torch.Tensor, ...],
@@ -448,12 +453,17 @@ def fit(
     seed: int,
     desc: str,
 ) -> Model:
-    """The pre-change models' one training loop: the model ``build`` makes from seed ``seed`` (its
-    initial weights), trained with Adam on ``loss_fn(model, *batch)`` over ``epochs`` of seeded random
-    minibatches of ``tensors`` (rows), then frozen."""
+    """The pre-change models' one training loop (:data:`FIT_RECIPE`): the model ``build`` makes from
+    seed ``seed`` (its initial weights), trained with Adam on ``loss_fn(model, *batch)`` over
+    ``epochs`` of seeded random minibatches of ``tensors`` (rows), its rate decayed to 0 on a cosine,
+    then frozen. Why the decay: at a constant rate Adam stops on a noisy iterate, and the loop's
+    translation inherits that f's bias (the affine map DQN 13's f prefers over the truth: 0.019 at a
+    constant rate, 0.007 decayed; benchmarks/README.md, "Session 33")."""
     torch.manual_seed(seed)
     model = build()
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
+    batches = -(-len(tensors[0]) // batch_size)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, epochs * batches))
     generator = torch.Generator().manual_seed(seed)
     for _ in tqdm(range(epochs), desc=desc, unit="epoch", leave=False):
         for idx in torch.randperm(len(tensors[0]), generator=generator).split(batch_size):
@@ -461,6 +471,7 @@ def fit(
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
+            schedule.step()
     return model.eval().requires_grad_(False)
 
 
@@ -650,7 +661,8 @@ def pretrained(
         model, extras = train(*split_by_episode(data, s["holdout"]))
         torch.save({"state_dict": model.state_dict(), "obs_dim": data.obs.shape[1], **extras}, path)
 
-    path = cached_artifact(cache_dir, kind, {**settings, "policy": policy_key}, "model.pt", build)
+    key = {**settings, "policy": policy_key, "recipe": FIT_RECIPE}
+    path = cached_artifact(cache_dir, kind, key, "model.pt", build)
     return torch.load(path, weights_only=True), path
 
 

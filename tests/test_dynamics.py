@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import logging
 import types
 
@@ -13,10 +14,13 @@ import torch
 
 from gsrl.dynamics import (
     EAGER_KERNELS,
+    FIT_RECIPE,
     LearnedForwardModel,
     MountainCarOracle,
     Transitions,
     collect_transitions,
+    delta_mse,
+    fit,
     forward_model_errors,
     inference_dtype,
     learned,
@@ -171,6 +175,29 @@ def test_pre_change_training_is_a_function_of_its_seed(train):
     assert not torch.equal(first["net.0.weight"], other["net.0.weight"])
 
 
+def test_pre_change_training_decays_its_rate_to_zero():
+    """dynamics.fit's Adam steps shrink on a cosine: the last minibatch moves the weights by a tiny
+    fraction of what the first one did (at a constant rate Adam's steps stay near the rate)."""
+    data = _toy([30] * 6)
+    snapshots = []
+
+    def recording_loss(model, *batch):
+        snapshots.append(model.net[0].weight.detach().clone())
+        return delta_mse(model, *batch)
+
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    delta = torch.as_tensor(data.next_obs, dtype=torch.float32) - obs
+
+    def build():
+        return LearnedForwardModel(2, 3, hidden=16, layers=2).set_normalisation(obs, delta)
+
+    fit(build, (obs, torch.as_tensor(data.actions), delta), recording_loss, 1e-2, 4, 32, 0, "test")
+    moves = [float((b - a).norm()) for a, b in zip(snapshots, snapshots[1:], strict=False)]
+    assert len(moves) == 4 * 6 - 1  # 180 rows in minibatches of 32: 6 per epoch
+    assert moves[-1] < 0.05 * moves[0]
+    assert min(moves[:3]) > 0
+
+
 def test_learned_forward_model_beats_no_change_baseline():
     """The paper's MLP, on 5000 steps, predicts held-out steps far better than 'no change'."""
     torch.set_num_threads(1)
@@ -180,7 +207,7 @@ def test_learned_forward_model_beats_no_change_baseline():
     errors = forward_model_errors(model, hold, 5, HALF_RANGE)
     start, _, future = lookahead_windows(hold, 1)
     baseline = float(np.sqrt((((future[:, 0] - start) / HALF_RANGE) ** 2).mean()))
-    # measured: one-step 0.022 vs baseline 0.062 (wall collisions dominate the residual)
+    # measured: one-step 0.024 vs baseline 0.062 (wall collisions dominate the residual)
     assert errors["forward_model/one_step_rmse"] < 0.03
     assert errors["forward_model/one_step_rmse"] < 0.5 * baseline
     assert errors["forward_model/lookahead_rmse"] >= errors["forward_model/one_step_rmse"] * 0.5
@@ -336,8 +363,9 @@ def test_rollouts_fall_back_to_public_torch_where_a_private_op_is_gone_or_change
             torch.testing.assert_close(got, want, rtol=1e-2, atol=1e-2)
 
 
-def test_learned_forward_model_is_cached(tmp_path):
-    """learned() trains once per configuration and reloads the same weights from the cache."""
+def test_learned_forward_model_is_cached(tmp_path, monkeypatch):
+    """learned() trains once per configuration (and training recipe) and reloads the same weights
+    from the cache."""
     policy = MountainCarHeuristic()
     kwargs = dict(
         policy_key={"_target_": "heuristic"},
@@ -350,6 +378,7 @@ def test_learned_forward_model_is_cached(tmp_path):
     first = learned(ENV, policy, **kwargs)
     entries = list((tmp_path / "forward_model").glob("*/model.pt"))
     assert len(entries) == 1
+    assert json.loads((entries[0].parent / "key.json").read_text())["recipe"] == FIT_RECIPE
     mtime = entries[0].stat().st_mtime_ns
     second = learned(ENV, policy, **kwargs)
     assert entries[0].stat().st_mtime_ns == mtime
@@ -364,6 +393,9 @@ def test_learned_forward_model_is_cached(tmp_path):
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2
     assert learned(ENV, policy, **kwargs, dtype="auto").net[0].weight.dtype == inference_dtype("auto")
     assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 2  # auto: same entries
+    monkeypatch.setattr("gsrl.dynamics.FIT_RECIPE", "adam")  # a model trained another way
+    learned(ENV, policy, **kwargs)
+    assert len(list((tmp_path / "forward_model").glob("*/model.pt"))) == 3  # is not served as today's
     allowed = r"^forward_model.dtype='float16' is invalid: allowed: \['auto', 'bfloat16', 'float32'\]$"
     with pytest.raises(ConfigError, match=allowed):
         learned(ENV, policy, **kwargs, dtype="float16")

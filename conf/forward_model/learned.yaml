@@ -11,7 +11,7 @@ holdout: 0.1
 hidden: 256
 layers: 3
 lr: 0.001
-epochs: 30
+epochs: 30             # at a rate decayed to 0 over them (gsrl.dynamics.fit)
 batch_size: 256
 seed: 0
 dtype: auto   # hidden layers' precision at run time: auto (bfloat16 on a CPU with AMX or AVX512-BF16, else float32) | bfloat16 | float32
