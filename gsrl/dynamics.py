@@ -6,6 +6,7 @@ Both work on batches of torch tensors, so λ-step targets for many starts are on
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -462,8 +463,8 @@ def fit(
     torch.manual_seed(seed)
     model = build()
     optimiser = torch.optim.Adam(model.parameters(), lr=lr)
-    batches = -(-len(tensors[0]) // batch_size)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, epochs * batches))
+    minibatches = epochs * math.ceil(len(tensors[0]) / batch_size)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, minibatches))
     generator = torch.Generator().manual_seed(seed)
     for _ in tqdm(range(epochs), desc=desc, unit="epoch", leave=False):
         for idx in torch.randperm(len(tensors[0]), generator=generator).split(batch_size):

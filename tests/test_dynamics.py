@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import logging
 import types
@@ -192,7 +193,7 @@ def test_pre_change_training_decays_its_rate_to_zero():
         return LearnedForwardModel(2, 3, hidden=16, layers=2).set_normalisation(obs, delta)
 
     fit(build, (obs, torch.as_tensor(data.actions), delta), recording_loss, 1e-2, 4, 32, 0, "test")
-    moves = [float((b - a).norm()) for a, b in zip(snapshots, snapshots[1:], strict=False)]
+    moves = [float((b - a).norm()) for a, b in itertools.pairwise(snapshots)]
     assert len(moves) == 4 * 6 - 1  # 180 rows in minibatches of 32: 6 per epoch
     assert moves[-1] < 0.05 * moves[0]
     assert min(moves[:3]) > 0
