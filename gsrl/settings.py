@@ -58,8 +58,9 @@ class AdaptationSettings:
     selection_ema: float = 0.02  # weight of the newest loss in each member's running score
     scale_free_selection: bool = True  # score = translation loss / spread of the member's translations
     # Train on that score too, so that shrinking μ toward a point gains nothing: true | false | auto
-    # (auto: on with an exact forward model, the oracle; with a learned f it inflated μ).
-    scale_free_loss: bool | str = "auto"
+    # (auto: on with an exact forward model, the oracle, only: its quadratic form once inflated μ with
+    # a learned f). robust.yaml takes the env's value: true on MountainCar, auto on the others.
+    scale_free_loss: bool | str = True
     # Huber δ of the scale-free loss, in spreads of the member's own translations: windows f cannot
     # follow (a wall, a clip) pull with a bounded force beyond it. robust.yaml takes the env's value.
     scale_free_delta: float = 0.02

@@ -129,6 +129,7 @@ def test_robust_preset_is_the_schemas_defaults(compose_cfg):
 
 
 ENV_CHOSEN = {
+    "scale_free_loss": False,
     "scale_free_delta": 0.5,
     "rank_input": True,
     "gradient_steps": 3,

@@ -15,13 +15,25 @@ from gsrl.settings import LEARNED_F_ACTING_AVERAGE, AdaptationSettings, resolve_
     [("oracle", True, 0.0), ("learned", False, LEARNED_F_ACTING_AVERAGE)],
 )
 def test_auto_follows_whether_the_forward_model_is_exact(compose_cfg, forward_model, scale_free, average):
-    """``auto``: the scale-free loss with the true dynamics only, the acting average with a learned f
-    only; the settings carry the resolved values and the summary entries name them."""
-    settings, resolved = resolve_auto(compose_cfg(f"forward_model={forward_model}"))
+    """``auto`` (CartPole's scale-free loss): the scale-free loss with the true dynamics only, the
+    acting average with a learned f only; the settings carry the resolved values and the summary
+    entries name them."""
+    settings, resolved = resolve_auto(compose_cfg("env=cartpole", f"forward_model={forward_model}"))
     assert settings.scale_free_loss is scale_free and settings.acting_average == average
     assert resolved["adaptation/scale_free_loss"] is scale_free
     assert resolved["adaptation/acting_average"] == average
     assert ("forward_model/dtype" in resolved) == (forward_model == "learned")
+
+
+@pytest.mark.parametrize("forward_model", ["oracle", "learned"])
+def test_an_envs_scale_free_loss_holds_for_every_forward_model(compose_cfg, forward_model):
+    """MountainCar's config trains on the scale-free loss with the learned f too (its raw loss let μ
+    contract); ``env=mountain_car`` alone picks it, and the command line still wins."""
+    chosen = ("env=mountain_car", f"forward_model={forward_model}")
+    settings, resolved = resolve_auto(compose_cfg(*chosen))
+    assert settings.scale_free_loss is True and resolved["adaptation/scale_free_loss"] is True
+    raw, _ = resolve_auto(compose_cfg(*chosen, "adaptation.scale_free_loss=false"))
+    assert raw.scale_free_loss is False
 
 
 @pytest.mark.parametrize("forward_model", ["oracle", "learned"])

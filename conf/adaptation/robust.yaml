@@ -4,6 +4,7 @@
 # rollout), standardised inputs, scale-free selection with restarts, lr 3e-3 decaying to 1e-4 over
 # the run. Why each value: benchmarks/README.md. This file sets only what an env chooses (its
 # conf/env/*.yaml); override keys here or on the command line (adaptation.population=4).
+scale_free_loss: ${env.scale_free_loss}
 scale_free_delta: ${env.scale_free_delta}
 rank_input: ${env.rank_input}
 gradient_steps: ${env.gradient_steps}

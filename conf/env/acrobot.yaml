@@ -5,6 +5,7 @@ adaptation_episode_steps: null   # the env the loop trains in cuts its episodes 
 competent_return: -100     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 lookahead: 3               # λ here: f's rollouts grow errors ×128 (p99) by 3 steps and ×2,325 by 10; at 10 μ inflated its velocities (with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
+scale_free_loss: auto      # adaptation.scale_free_loss here: with the oracle only (with a learned f: not measured)
 rank_input: false          # off, as on Pendulum (cos/sin channels); not measured in the loop here
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: true       # adaptation.circle_outputs here: μ's (cos, sin) pairs on the unit circle (without: μ inflated them, f being bounded)

@@ -5,6 +5,7 @@ adaptation_episode_steps: null   # the env the loop trains in cuts its episodes 
 competent_return: -130     # a source policy the framework trains must reach this: the zoo DQNs score -100 to -125 (not gymnasium's -110)
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
+scale_free_loss: true      # adaptation.scale_free_loss here: with a learned f too (auto: the oracle only), whose raw loss let μ contract
 rank_input: true           # adaptation.rank_input here: μ reads (and half the members reconstruct) each channel's CDF
 gradient_steps: 4          # adaptation.gradient_steps here: at 1-2, 10,000 steps leave a mixing or warped sensor's fit unfinished
 circle_outputs: false      # adaptation.circle_outputs here: no angles

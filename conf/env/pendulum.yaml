@@ -12,6 +12,7 @@ adaptation_episode_steps: 50   # the env the loop trains in cuts its episodes he
 competent_return: -200     # a source policy the framework trains must reach this: no gymnasium threshold; the zoo's SAC scores about -100, one that never swings up -1,000 or below
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
+scale_free_loss: auto      # adaptation.scale_free_loss here: with the oracle only (with a learned f: not measured)
 rank_input: false          # off: affine 0/3 with it, 1/3 without (agreements 0.54-0.78 against up to 0.96)
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: false      # adaptation.circle_outputs here: off, as measured (10/10 without); not measured with the oracle
