@@ -4,12 +4,13 @@
 
 The declaration is re-derived from each evaluation's logged signals (``label_free/residual``,
 ``floor``, ``drift``, ``alarm``) with gsrl.confidence's current thresholds, so runs logged under
-other thresholds are judged by today's rule. Per configuration (a job's overrides minus ``seed``):
-the evaluations that declared recovery while the ground-truth criterion failed at the same step
-(wrong declarations), the runs with any, the runs declared at the end but not recovered, the
-recovered runs that were declared at the end (recall), and the budget ``stop=declared`` uses (the
-first declaring evaluation: runs are deterministic, so the budget run up to that step is the
-stopped run) against the steps to recovery.
+other thresholds are judged by today's rule (runs logged before 2026-12-24 logged the RMS over probe
+pairs as ``residual`` and ``floor``, not today's median pair: rerun those). Per configuration (a
+job's overrides minus ``seed``): the evaluations that declared recovery while the ground-truth
+criterion failed at the same step (wrong declarations), the runs with any, the runs declared at the
+end but not recovered, the recovered runs that were declared at the end (recall), and the budget
+``stop=declared`` uses (the first declaring evaluation: runs are deterministic, so the budget run up
+to that step is the stopped run) against the steps to recovery.
 """
 
 from __future__ import annotations

@@ -3,10 +3,11 @@
 Read only from what the loop may see — o⁺ (its window buffer), its own actions, f, π and data from
 before the change — at every evaluation:
 
-- **fit**: the acting member's consistency residual on probe pairs of the buffer, scale-free (RMS
-  of μ(o⁺_{s+k+1}) − f^{k+1}(μ(o⁺_s)) over the spread of μ's translations, so shrinking μ cannot
-  win it), against f's own residual on held-out old data in the same units (``floor``): a right μ
-  is as consistent as f allows, no more;
+- **fit**: the acting member's consistency residual on probe pairs of the buffer, scale-free (each
+  pair's RMS of μ(o⁺_{s+k+1}) − f^{k+1}(μ(o⁺_s)) over the spread of μ's translations, so shrinking
+  μ cannot win it; the median pair's, so the few pairs whose future a tiny start error changes — a
+  wall, a clip — cannot set it), against f's own residual on held-out old data in the same units
+  (``floor``): a right μ is as consistent as f allows, no more;
 - **margin**: the best residual among the *distinct* members (those that drive π to other actions on
   the probe states, not merely other weights) over the acting one's: no rival explains the data
   almost as well;
@@ -23,6 +24,7 @@ a channel the dynamics do not pin down (gsrl.identifiability).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,26 +36,37 @@ from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
-# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR (3 × floor + 0.05 until 2026-12-18, + 0.02
-# until 2026-12-20: near misses by κ were declared at residuals of 0.01-0.02 with the oracle, on mixing
-# sensors, and at 3-5 × floor with a learned f, on noisy ones, where a right μ sits at ~1.5 × floor;
-# benchmarks/README.md, "Without ground truth")
-FIT_SLACK, FIT_FLOOR = 2.0, 0.01
+# fit is 1 while residual <= FIT_SLACK × floor + FIT_FLOOR, on the median pair's residual since
+# 2026-12-24 (the RMS over pairs until then, with 2 × floor + 0.01: it swung 10× between evaluations of
+# a right μ, so right runs went undeclared while κ near misses on held-out sensors, whose error is in
+# every pair, were declared; benchmarks/README.md, "Session 35")
+FIT_SLACK, FIT_FLOOR = 2.0, 0.005
 # ... and never above FIT_MOST: an f whose own residual is a large share of the data's spread admits
-# wrong fits too (Acrobot's learned f, floor 0.30: a wrong mode at residuals 0.24-0.42 was declared
-# at 17 evaluations, 1 with a cap of 0.2, none at 0.15; the logged MountainCar learned-f runs, floors
-# 0.04-0.054, declare exactly as without a cap; benchmarks/README.md, "Acrobot: angles on the circle")
-FIT_MOST = 0.15
+# wrong fits too (Acrobot's learned f: a wrong mode was declared under the RMS rule's looser caps);
+# 0.05 is below that f's median floor (0.071), so nothing is declared through it, and above the
+# right μ of MountainCar's and CartPole's learned f (at most 0.019 in session 35)
+FIT_MOST = 0.05
 ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
 DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this are distinct
 STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation
 STREAK = 2  # evaluations in a row with every term at 1 and no alarm before the run is declared
 
 
+def scale_free(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``residual`` (..., N, d) with each dimension divided by the spread of ``values`` over N."""
+    return residual / values.std(-2, keepdim=True).clamp_min(1e-6)
+
+
 def scale_free_rmse(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     """RMS of ``residual`` (..., N, d) over N and d, each dimension divided by the spread of ``values``."""
-    spread = values.std(-2, keepdim=True).clamp_min(1e-6)
-    return (residual / spread).pow(2).mean((-2, -1)).sqrt()
+    return scale_free(residual, values).pow(2).mean((-2, -1)).sqrt()
+
+
+def median_scale_free_error(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """The median sample's RMS over d of ``residual`` (..., N, d), scale-free as in
+    :func:`scale_free_rmse`: the typical sample, which a few outliers cannot move (...)."""
+    errors = scale_free(residual, values).pow(2).mean(-1).sort(-1).values
+    return errors[..., errors.shape[-1] // 2].sqrt()
 
 
 def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -65,25 +78,31 @@ def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.
 
 
 def probe_residuals(
-    agent: Any, x0: torch.Tensor, y: torch.Tensor, idx: np.ndarray, k: np.ndarray
+    agent: Any,
+    x0: torch.Tensor,
+    y: torch.Tensor,
+    idx: np.ndarray,
+    k: np.ndarray,
+    statistic: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = scale_free_rmse,
 ) -> torch.Tensor:
     """How consistent each set of start translations x0 (B, W, d; old units) is with its futures y
-    (B, W, d; normalised) under f through the probe windows' actions: scale-free RMS, (B,)."""
+    (B, W, d; normalised) under f through the probe windows' actions: ``statistic`` over the W
+    windows of the residual and y, (B,)."""
     rollouts = window_rollouts(agent.forward_model, x0, agent.buffer.actions[idx], k)
     target = gather_targets(agent.translator, rollouts, k)
-    return scale_free_rmse(y - target, y)
+    return statistic(y - target, y)
 
 
 @torch.no_grad()
 def forward_model_floor(f: ForwardModel, data: Transitions, lookahead: int, half_range: np.ndarray) -> float:
-    """f's own scale-free λ-step residual from true old starts on held-out old data: how consistent a
-    perfect translator can look through this f (≈ 0 for the true dynamics)."""
+    """f's own scale-free λ-step residual (the median sample's) from true old starts on held-out old
+    data: how consistent a perfect translator can look through this f (≈ 0 for the true dynamics)."""
     start, actions, future = lookahead_windows(data, lookahead)
     scale = torch.as_tensor(half_range, dtype=torch.float32)
     pred = rollout(f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions)) / scale
     truth = torch.as_tensor(future, dtype=torch.float32) / scale
     d = truth.shape[-1]  # every step of every window as one sample
-    return float(scale_free_rmse((pred - truth).reshape(-1, d), truth.reshape(-1, d)))
+    return float(median_scale_free_error((pred - truth).reshape(-1, d), truth.reshape(-1, d)))
 
 
 def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR, slack: float = FIT_SLACK) -> float:
@@ -171,7 +190,7 @@ class Confidence:
         idx, k = draw_probe(buf, np.random.default_rng(PROBE_SEED), PROBE_WINDOWS)
         x0 = tr(torch.from_numpy(buf.start[idx]))  # (P, W, d) old units
         y = tr.encode(torch.from_numpy(buf.future[idx, k[:, 0]]))  # (P, W, d) normalised
-        residuals = probe_residuals(agent, x0, y, idx, k).numpy()
+        residuals = probe_residuals(agent, x0, y, idx, k, median_scale_free_error).numpy()
         actions = np.stack([self.action_codes(agent.policy, x0[m]) for m in range(tr.members)])
         return residuals, actions, tr.to_normalised(x0)
 

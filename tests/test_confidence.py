@@ -7,10 +7,19 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from test_adaptation import make_agent
 from test_pipeline import FAST
 
-from gsrl.confidence import FIT_FLOOR, FIT_MOST, FIT_SLACK, Confidence, fit_allowance
+from gsrl.confidence import (
+    FIT_FLOOR,
+    FIT_MOST,
+    FIT_SLACK,
+    Confidence,
+    fit_allowance,
+    median_scale_free_error,
+    scale_free_rmse,
+)
 from gsrl.errors import ConfigError
 from gsrl.pipeline import run
 
@@ -112,6 +121,20 @@ def test_a_forward_model_too_coarse_to_vouch_for_a_fit_declares_nothing():
     assert metrics["label_free/fit_term"] < 1.0 and not metrics["label_free/declared"]
     assert metrics["label_free/margin_term"] == metrics["label_free/stability_term"] == 1.0
     assert fit_allowance(0.3) == FIT_MOST and fit_allowance(0.0) == FIT_FLOOR
+
+
+def test_the_fit_reads_the_typical_probe_pair_so_a_few_outliers_cannot_set_it():
+    """A residual small everywhere but on 5 % of the pairs (a wall, a clip): the RMS follows the few,
+    the median pair's error the many; a residual wrong on every pair moves both."""
+    g = torch.Generator().manual_seed(0)
+    values = torch.randn(256, 2, generator=g)
+    small = 0.01 * torch.randn(256, 2, generator=g)
+    spiked = small.clone()
+    spiked[:13] += 3.0
+    typical = median_scale_free_error(small, values)
+    assert scale_free_rmse(spiked, values) > 10 * scale_free_rmse(small, values)
+    assert median_scale_free_error(spiked, values) < 1.2 * typical
+    assert median_scale_free_error(small + 0.1, values) > 5 * typical
 
 
 def test_assessing_changes_nothing_the_loop_uses():
