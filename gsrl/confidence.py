@@ -63,8 +63,8 @@ def scale_free_rmse(residual: torch.Tensor, values: torch.Tensor) -> torch.Tenso
 
 
 def median_scale_free_error(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
-    """The median sample's RMS over d of ``residual`` (..., N, d), scale-free as in
-    :func:`scale_free_rmse`: the typical sample, which a few outliers cannot move (...)."""
+    """The median sample's RMS over d of ``residual`` (..., N, d) -> (...), scale-free as in
+    :func:`scale_free_rmse`: the typical sample, which a few outliers cannot move."""
     errors = scale_free(residual, values).pow(2).mean(-1).sort(-1).values
     return errors[..., errors.shape[-1] // 2].sqrt()
 
