@@ -5,7 +5,7 @@ adaptation_episode_steps: 50   # the env the loop trains in cuts its episodes he
 competent_return: 475     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 1000.0   # quadratic: no walls or clips to cap; the pole's large residuals are the signal
-scale_free_loss: auto      # adaptation.scale_free_loss here: with the oracle only (with a learned f: not measured)
+scale_free_loss: auto      # adaptation.scale_free_loss here: with the oracle only (learned f, affine: 10/10 on either loss, 2026-12-24)
 rank_input: true           # on since 2026-12-20: the termination term pins the cart's offset, which the CDF features once moved
 gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: false      # adaptation.circle_outputs here: no angles (θ itself is a channel)
