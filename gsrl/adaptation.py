@@ -19,7 +19,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from gsrl.cache import policy_key
 from gsrl.checkpoint import env_state, load_env_state
 from gsrl.confidence import Confidence, forward_model_floor
 from gsrl.config import build
@@ -44,6 +43,7 @@ from gsrl.population import Population
 from gsrl.reflections import REFLECT_EVERY, reflect, sign_patterns
 from gsrl.runner import TranslatorRun
 from gsrl.settings import AdaptationSettings, Targets, resolve_auto
+from gsrl.source import policy_key
 from gsrl.specs import EnvSpec
 from gsrl.translator import Translator, translator_for
 from gsrl.windows import WindowBuffer, WindowCollector

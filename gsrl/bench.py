@@ -227,8 +227,8 @@ def compose_and_warm(overrides: list[str]) -> None:
     busy core: 577 vs 15,533 env steps/s)."""
     import torch
 
-    from gsrl.cache import policy_key
     from gsrl.config import build
+    from gsrl.source import policy_key
 
     cfg = compose(overrides)
     torch.set_num_threads(cfg.threads)

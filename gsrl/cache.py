@@ -27,19 +27,6 @@ from gsrl.files import writable_dir
 log = logging.getLogger(__name__)
 
 
-def policy_key(policy: DictConfig) -> dict[str, Any]:
-    """The config that determines the source policy (plus the files' hashes for ``policy=sb3``): the
-    key of every pre-change artifact trained on its transitions."""
-    key = OmegaConf.to_container(policy, resolve=True)
-    for unrelated in ("cache_dir", "min_return", "attempts"):  # they decide no weight of π
-        key.pop(unrelated, None)
-    for name, hash_key in (("path", "sha256"), ("vecnormalize", "vecnormalize_sha256")):
-        path = key.get(name)
-        if path and Path(path).expanduser().is_file():
-            key[hash_key] = hashlib.sha256(Path(path).expanduser().read_bytes()).hexdigest()
-    return key
-
-
 def plain(value: Any) -> Any:
     """A key's value as JSON can hold it: a config as its container (so its key order never counts),
     anything else as its str."""

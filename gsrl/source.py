@@ -2,13 +2,15 @@
 encoding, checked against a return a competent policy reaches, and only then cached.
 
 A policy below ``policy.min_return`` (the env's ``competent_return``: gymnasium's
-``spec.reward_threshold`` where it fits, conf/env/*.yaml) is retrained with the next seed, up to
-``policy.attempts`` times; if none reaches it the run stops with one line saying so, and nothing is
-cached. A nearly constant policy agrees with any translator, so adapting a broken one proves nothing.
+``spec.reward_threshold`` where it fits, conf/env/*.yaml) is retrained with a seed no other
+``policy.seed`` trains first (``seed + k × RETRY_STRIDE``), up to ``policy.attempts`` seeds in all; if
+none reaches it the run stops with one line saying so, and nothing is cached. A nearly constant
+policy agrees with any translator, so adapting a broken one proves nothing.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from functools import partial
@@ -17,9 +19,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-from gsrl.cache import cached_artifact
+from gsrl.cache import cached_artifact, config_hash
 from gsrl.errors import ConfigError
 from gsrl.evaluation import run_episodes
 from gsrl.policies import SB3Policy, policy_actions, quiet_logger, sb3_algorithm
@@ -28,6 +30,29 @@ from gsrl.specs import env_spec
 log = logging.getLogger(__name__)
 CHECK_EPISODES, CHECK_SEED = 10, 20_000  # the check's own episodes, apart from the evaluation's (10_000+)
 CHECK_FILE = "competence.json"  # beside model.zip: the seed that trained it and the return it reached
+# Retry k of policy.seed s trains seed s + k × RETRY_STRIDE. Until 2026-12-24 it was s + k, so a
+# sweep's neighbours silently shared one policy (MountainCar policy.seed 4 and 5 both used seed 6's).
+RETRY_STRIDE = 1_000_000
+
+
+def attempt_seeds(seed: int, attempts: int) -> range:
+    """The seeds one ``policy.seed`` tries, in order: its own, then ones no other policy.seed starts from."""
+    return range(seed, seed + attempts * RETRY_STRIDE, RETRY_STRIDE)
+
+
+def policy_key(policy: DictConfig) -> dict[str, Any]:
+    """The config that determines the source policy (plus the files' hashes for ``policy=sb3``): the
+    key of every pre-change artifact trained on its transitions."""
+    key = OmegaConf.to_container(policy, resolve=True)
+    if "attempts" in key:  # a policy gsrl trains: the seeds its retries use decide its weights
+        key["retry_stride"] = RETRY_STRIDE
+    for unrelated in ("cache_dir", "min_return", "attempts"):  # they decide no weight of π
+        key.pop(unrelated, None)
+    for name, hash_key in (("path", "sha256"), ("vecnormalize", "vecnormalize_sha256")):
+        path = key.get(name)
+        if path and Path(path).expanduser().is_file():
+            key[hash_key] = hashlib.sha256(Path(path).expanduser().read_bytes()).hexdigest()
+    return key
 
 
 def labelled_progress_bar(label: str) -> Any:
@@ -82,11 +107,11 @@ def train_competent(
     min_return: float | None,
     attempts: int,
 ):
-    """A cache builder: train with seed, seed + 1, … until one reaches ``min_return``."""
+    """A cache builder: train with each of :func:`attempt_seeds` until one reaches ``min_return``."""
 
     def build(path: Path) -> None:
         scores: dict[int, float] = {}
-        for s in range(seed, seed + attempts):
+        for s in attempt_seeds(seed, attempts):
             train_sb3(env_id, algo, s, timesteps, hyperparams, path)
             scores[s] = source_return(SB3Policy(path, algo, env_id=env_id), env_id)
             if min_return is None or scores[s] >= min_return:
@@ -121,6 +146,21 @@ def check_cached(policy: SB3Policy, path: Path, algo: str, env_id: str, min_retu
         raise competence_error(algo, env_id, {record.get("seed", -1): reached}, min_return)
 
 
+def own_seed_entry(cache_dir: str, key: dict[str, Any], seed: int) -> dict[str, Any] | None:
+    """The key, in a form it took before 2026-12-24 (without ``retry_stride``; until 2026-12-20 with
+    its hyperparams as their str), of a cached policy that its own seed trained: still valid, so it is
+    adopted; one a retry trained came from the old rule's seed + k, and is not."""
+    hyperparams = key["hyperparams"]
+    forms = [key, {**key, "hyperparams": str(hyperparams)}] if isinstance(hyperparams, DictConfig) else [key]
+    for form in forms:
+        entry = Path(cache_dir).expanduser() / "policy" / config_hash(form)
+        record = entry / CHECK_FILE
+        if (entry / "model.zip").exists():
+            trained_by = json.loads(record.read_text()).get("seed", seed) if record.is_file() else seed
+            return form if trained_by == seed else None
+    return None
+
+
 def trained_sb3(
     env_id: str,
     seed: int,
@@ -135,12 +175,12 @@ def trained_sb3(
     key = {"env_id": env_id, "seed": seed, "timesteps": timesteps, "hyperparams": hyperparams}
     if algo != "DQN":  # DQN's keys predate the other algorithms: their cached policies stay valid
         key["algo"] = algo
-    # until 2026-12-20 a config's hyperparams entered the key as their str, in the config's key order
-    earlier = {**key, "hyperparams": str(hyperparams)} if isinstance(hyperparams, DictConfig) else None
     if attempts < 1:
         raise ConfigError(f"policy.attempts={attempts} is invalid: must be an integer >= 1")
     build = train_competent(env_id, algo, seed, timesteps, hyperparams, min_return, attempts)
-    path = cached_artifact(cache_dir, "policy", key, "model.zip", build, earlier)
+    current = {**key, "retry_stride": RETRY_STRIDE}
+    earlier = own_seed_entry(cache_dir, key, seed)
+    path = cached_artifact(cache_dir, "policy", current, "model.zip", build, earlier)
     policy = SB3Policy(path, algo, env_id=env_id)
     check_cached(policy, path, algo, env_id, min_return)
     return policy

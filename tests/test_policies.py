@@ -177,7 +177,7 @@ def test_the_statistics_are_part_of_the_policys_cache_key(vecnormalize, zips):
     """Artifacts trained on π's transitions (f) must not be reused across π's normalisations."""
     from omegaconf import OmegaConf
 
-    from gsrl.cache import policy_key
+    from gsrl.source import policy_key
 
     def key(stats: str) -> dict:
         cfg = {"path": str(zips / "ppo.zip"), "algo": "PPO", "vecnormalize": str(vecnormalize / stats)}

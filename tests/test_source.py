@@ -7,6 +7,7 @@ import json
 import pytest
 from omegaconf import OmegaConf
 
+from gsrl.cache import config_hash
 from gsrl.errors import ConfigError
 from gsrl.source import CHECK_FILE, trained_sb3
 
@@ -19,12 +20,13 @@ def train(cache, **kwargs):
 
 
 def test_a_policy_below_the_competent_return_is_retrained_then_refused_and_never_cached(tmp_path):
-    """Every seed tried is named with its return in one line, and the cache holds no policy."""
+    """Every seed tried is named with its return in one line, and the cache holds no policy; the retry's
+    seed is one no other policy.seed starts from (policy.seed=1 must not silently reuse it)."""
     with pytest.raises(ConfigError) as info:
         train(tmp_path, min_return=475.0, attempts=2)
     message = str(info.value)
     assert message.startswith("policy.min_return=475.0 is not reached by DQN on CartPole-v1 (seed 0: ")
-    assert "seed 1: " in message and "\n" not in message and "policy.timesteps" in message
+    assert "seed 1000000: " in message and "\n" not in message and "policy.timesteps" in message
     assert not list((tmp_path / "policy").glob("*/model.zip"))
 
 
@@ -53,3 +55,20 @@ def test_the_key_of_a_policy_does_not_depend_on_the_order_of_its_hyperparams(tmp
     trained_sb3("CartPole-v1", 0, 300, OmegaConf.create(TINY), str(tmp_path))
     trained_sb3("CartPole-v1", 0, 300, OmegaConf.create(dict(reversed(TINY.items()))), str(tmp_path))
     assert len(list((tmp_path / "policy").glob("*/model.zip"))) == 1
+
+
+def test_a_policy_cached_under_the_old_retry_rule_is_kept_only_if_its_own_seed_trained_it(tmp_path):
+    """Before 2026-12-24 a retry of seed s trained s + 1 (another policy.seed's policy): such an entry
+    is retrained, while one its own seed trained is adopted as it is."""
+    train(tmp_path, min_return=None)
+    (entry,) = (tmp_path / "policy").glob("*/model.zip")
+    key = json.loads((entry.parent / "key.json").read_text())
+    del key["retry_stride"]  # the key's form before the new rule
+    old = entry.parent.rename(tmp_path / "policy" / config_hash(key))
+    train(tmp_path, min_return=None)
+    assert entry.parent.is_symlink() and entry.resolve() == (old / "model.zip").resolve()  # adopted
+    entry.parent.unlink()
+    record = json.loads((old / CHECK_FILE).read_text())
+    (old / CHECK_FILE).write_text(json.dumps({**record, "seed": 1}))  # a retry trained it
+    train(tmp_path, min_return=None)
+    assert entry.is_file() and not entry.parent.is_symlink()  # trained anew under the new key

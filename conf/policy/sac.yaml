@@ -7,5 +7,5 @@ cache_dir: ${cache_dir}
 seed: 0
 timesteps: ${env.sac.timesteps}
 hyperparams: ${env.sac.hyperparams}
-min_return: ${env.competent_return}   # below it: retrain with the next seed (null: no check)
-attempts: 3          # seeds tried (seed, seed + 1, …) before the run stops with one line
+min_return: ${env.competent_return}   # below it: retrain with seed + 1,000,000 k (null: no check)
+attempts: 3          # seeds tried (seed, seed + 1,000,000, …: no other policy.seed's) before the run stops with one line
