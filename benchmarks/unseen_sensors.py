@@ -80,3 +80,12 @@ def cubic_turn(obs: np.ndarray) -> np.ndarray:
 def _turn(width: int) -> np.ndarray:
     """cubic_turn's seeded rotation for this width, drawn once (the function runs at every env step)."""
     return np.linalg.qr(np.random.default_rng(SEED - width).normal(size=(width, width)))[0]
+
+
+def residual_flow(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = A (z + 0.45 tanh(2 B̂ z)) with B̂ = B / ‖B‖₂: a residual step whose bend has Lipschitz
+    constant 0.9 < 1 (so invertible), mixing every channel inside and out. Added on 2026-12-24
+    (session 36) before Pendulum's update count was measured, and run only after it was chosen."""
+    centre, half, a, b = _parts(len(obs))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    return a @ (z + 0.45 * np.tanh(2 * (b / np.linalg.norm(b, 2)) @ z))
