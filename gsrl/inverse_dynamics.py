@@ -22,7 +22,6 @@ from omegaconf import DictConfig
 from torch import nn
 
 from gsrl.adaptation import Diverged
-from gsrl.cache import policy_key
 from gsrl.dynamics import TransitionMLP, Transitions, fit, load_cached_weights, pretrained
 from gsrl.envs import make_env, training_env
 from gsrl.errors import ConfigError
@@ -30,6 +29,7 @@ from gsrl.evaluation import Actor, Evaluator
 from gsrl.policies import Policy, epsilon_greedy
 from gsrl.runner import TranslatorRun, Undeclared
 from gsrl.settings import AdaptationSettings, settings_from
+from gsrl.source import policy_key
 from gsrl.specs import EnvSpec
 from gsrl.translator import Translator, translator_for
 
