@@ -169,7 +169,7 @@ def trained_sb3(
     cache_dir: str,
     algo: str = "DQN",
     min_return: float | None = None,
-    attempts: int = 3,
+    attempts: int = 5,
 ) -> SB3Policy:
     """The cached source policy for this exact configuration, trained (and checked) on first use."""
     key = {"env_id": env_id, "seed": seed, "timesteps": timesteps, "hyperparams": hyperparams}

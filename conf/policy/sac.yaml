@@ -8,4 +8,4 @@ seed: 0
 timesteps: ${env.sac.timesteps}
 hyperparams: ${env.sac.hyperparams}
 min_return: ${env.competent_return}   # below it: retrain with seed + 1,000,000 k (null: no check)
-attempts: 3          # seeds tried (seed, seed + 1,000,000, …: no other policy.seed's) before the run stops with one line
+attempts: 5          # seeds tried (seed, seed + 1,000,000, …: no other policy.seed's) before the run stops with one line
