@@ -126,7 +126,6 @@ class Confidence:
     names: tuple[str, ...]
     tolerance: float  # continuous actions count as the same within this (eval.action_tolerance)
     previous: np.ndarray | None = None  # the acting translation of the stability probe, last evaluation
-    previous_actions: np.ndarray | None = None  # π's actions through it, last evaluation
     stability_probe: np.ndarray | None = None  # o⁺ of the first probe's starts, fixed for the run
     declared_at: int | None = None
     streak: int = 0  # evaluations in a row that met the declaration's terms
@@ -143,7 +142,7 @@ class Confidence:
         distinct = agree < DISTINCT
         rival = int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
-        drift, action_drift = self.drift(agent, acting)
+        drift = self.drift(agent, acting)
         allowed = fit_allowance(self.floor)
         terms = {
             "fit": ramp(residuals[acting], 2 * allowed, allowed),
@@ -164,32 +163,21 @@ class Confidence:
             "label_free/floor": self.floor,
             "label_free/margin": margin if np.isfinite(margin) else None,
             "label_free/drift": drift if np.isfinite(drift) else None,
-            "label_free/action_drift": action_drift if np.isfinite(action_drift) else None,
             **{f"label_free/{k}_term": v for k, v in terms.items()},
         }
 
     @torch.no_grad()
-    def drift(self, agent: Any, acting: int) -> tuple[float, float]:
+    def drift(self, agent: Any, acting: int) -> float:
         """How far the acting translation (as π reads it) moved since the previous evaluation, on o⁺
-        kept from the first probe: RMS in half-ranges of the old box, and the share of those o⁺ where
-        π's action changed with it (beyond ``tolerance`` if continuous); inf at the first evaluation."""
+        kept from the first probe: RMS in half-ranges of the old box (inf at the first evaluation)."""
         if self.stability_probe is None:
             idx = np.random.default_rng(PROBE_SEED).integers(0, agent.buffer.size, PROBE_WINDOWS)
             self.stability_probe = agent.buffer.start[idx].copy()
-        old = agent.translate(torch.from_numpy(self.stability_probe), acting)
-        now = agent.translator.to_normalised(old).numpy()
-        actions = agent.policy.act(old).numpy().reshape(len(old), -1)
+        obs = torch.from_numpy(self.stability_probe)
+        now = agent.translator.to_normalised(agent.translate(obs, acting)).numpy()
         drift = np.inf if self.previous is None else float(np.sqrt(np.mean((now - self.previous) ** 2)))
-        before, self.previous, self.previous_actions = self.previous_actions, now, actions
-        discrete = bool(agent.policy.n_actions)
-        action_drift = np.inf if before is None else self.changed(actions, before, discrete)
-        return drift, action_drift
-
-    def changed(self, actions: np.ndarray, before: np.ndarray, discrete: bool) -> float:
-        """The share of rows (N, action dims) where π acts otherwise: another index, or any entry moved
-        by more than ``tolerance``."""
-        moved = actions != before if discrete else np.abs(actions - before) > self.tolerance
-        return float(moved.any(1).mean())
+        self.previous = now
+        return drift
 
     @torch.no_grad()
     def probe(self, agent: Any) -> tuple[np.ndarray, np.ndarray, torch.Tensor] | None:
@@ -231,7 +219,6 @@ class Confidence:
     def state_dict(self) -> dict[str, Any]:
         return {
             "previous": self.previous,
-            "previous_actions": self.previous_actions,
             "stability_probe": self.stability_probe,
             "declared_at": self.declared_at,
             "streak": self.streak,
@@ -240,5 +227,4 @@ class Confidence:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.previous, self.stability_probe = state["previous"], state["stability_probe"]
-        self.previous_actions = state.get("previous_actions")  # absent in checkpoints before 2026-12-24
         self.declared_at, self.streak, self.alarm = state["declared_at"], state["streak"], state["alarm"]
