@@ -14,7 +14,7 @@ lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 scale_free_loss: auto      # adaptation.scale_free_loss here: with the oracle only (with a learned f: not measured)
 rank_input: false          # off: affine 0/3 with it, 1/3 without (agreements 0.54-0.78 against up to 0.96)
-gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
+gradient_steps: 2          # adaptation.gradient_steps here: at 1 the held-out mixing sensors stall at errors 0.004-0.008 (0/8), at 2 half of them recover (benchmarks/README.md, session 36)
 circle_outputs: false      # adaptation.circle_outputs here: off, as measured (10/10 without); not measured with the oracle
 reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
 max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
