@@ -85,7 +85,8 @@ def _turn(width: int) -> np.ndarray:
 def residual_flow(obs: np.ndarray) -> np.ndarray:
     """o⁺ = A (z + 0.45 tanh(2 B̂ z)) with B̂ = B / ‖B‖₂: a residual step whose bend has Lipschitz
     constant 0.9 < 1 (so invertible), mixing every channel inside and out. Added on 2026-12-24
-    (session 36) before Pendulum's update count was measured, and run only after it was chosen."""
+    (session 36) before Pendulum's update count was measured; first run as that choice's check
+    (Pendulum, one update against two), then on MountainCar and CartPole, where it chose nothing."""
     centre, half, a, b = _parts(len(obs))
     z = (np.asarray(obs, dtype=np.float64) - centre) / half
     return a @ (z + 0.45 * np.tanh(2 * (b / np.linalg.norm(b, 2)) @ z))
