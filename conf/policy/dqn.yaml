@@ -7,4 +7,4 @@ seed: 0              # the pre-change policy is fixed across adaptation seeds (o
 timesteps: ${env.dqn.timesteps}
 hyperparams: ${env.dqn.hyperparams}
 min_return: ${env.competent_return}   # below it: retrain with seed + 1,000,000 k (null: no check)
-attempts: 5          # seeds tried (seed, seed + 1,000,000, …: no other policy.seed's) before the run stops with one line (MountainCar's zoo DQN: 8 of 17 seeds competent on the AMD EPYC)
+attempts: 5          # seeds tried (seed, seed + 1,000,000, …: no other policy.seed's) before the run stops with one line (MountainCar's zoo DQN: competent on 12 of 23 seeds, AVX-512 EPYC)
