@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 CHECK_EPISODES, CHECK_SEED = 10, 20_000  # the check's own episodes, apart from the evaluation's (10_000+)
 CHECK_FILE = "competence.json"  # beside model.zip: the seed that trained it and the return it reached
 # Retry k of policy.seed s trains seed s + k × RETRY_STRIDE. Until 2026-12-24 it was s + k, so a
-# sweep's neighbours silently shared one policy (MountainCar policy.seed 4 and 5 both used seed 6's).
+# sweep's neighbours silently shared one policy (MountainCar policy.seed 5 and 6 both adapted seed 6's).
 RETRY_STRIDE = 1_000_000
 
 
