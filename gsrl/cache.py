@@ -41,6 +41,11 @@ def config_hash(key: dict[str, Any]) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def entry_dir(cache_dir: str | Path, kind: str, key: dict[str, Any]) -> Path:
+    """Where the artifact of ``key`` lives (or would): ``<cache_dir>/<kind>/<hash of key>``."""
+    return Path(cache_dir).expanduser() / kind / config_hash(key)
+
+
 @contextmanager
 def preserved_rngs() -> Iterator[None]:
     """Builders seed the global RNGs (SB3, forward-model training): restore them afterwards."""
@@ -68,9 +73,8 @@ def cached_artifact(
 ) -> Path:
     """Return ``<cache>/<kind>/<hash>/<filename>``, building it once (atomically) if missing; an
     entry cached under the ``earlier`` key (the form the key took before) is adopted, not rebuilt."""
-    root = writable_dir(Path(cache_dir).expanduser() / kind, "cache_dir")
-    digest = config_hash(key)
-    final = root / digest
+    final = entry_dir(cache_dir, kind, key)
+    root, digest = writable_dir(final.parent, "cache_dir"), final.name
     if (final / filename).exists():
         log.info("cache: using %s/%s", kind, digest)
         return final / filename

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from gsrl.cache import cached_artifact, config_hash
+from gsrl.cache import cached_artifact, entry_dir
 from gsrl.errors import ConfigError
 from gsrl.evaluation import run_episodes
 from gsrl.policies import SB3Policy, policy_actions, quiet_logger, sb3_algorithm
@@ -131,14 +131,18 @@ def train_competent(
     return build
 
 
+def check_record(entry: Path) -> dict[str, Any]:
+    """The competence check recorded in a cache entry's dir ({} for one cached before checks existed)."""
+    record = entry / CHECK_FILE
+    return json.loads(record.read_text()) if record.is_file() else {}
+
+
 def check_cached(policy: SB3Policy, path: Path, algo: str, env_id: str, min_return: float | None) -> None:
     """A cached policy passes a check at least as strict as this run's, or is checked now (a cache
     entry made before checks existed, or under a lower ``min_return``)."""
     if min_return is None:
         return
-    record = (
-        json.loads(path.with_name(CHECK_FILE).read_text()) if path.with_name(CHECK_FILE).is_file() else {}
-    )
+    record = check_record(path.parent)
     reached = record.get("return")
     if reached is None:
         reached = source_return(policy, env_id)
@@ -153,11 +157,9 @@ def own_seed_entry(cache_dir: str, key: dict[str, Any], seed: int) -> dict[str, 
     hyperparams = key["hyperparams"]
     forms = [key, {**key, "hyperparams": str(hyperparams)}] if isinstance(hyperparams, DictConfig) else [key]
     for form in forms:
-        entry = Path(cache_dir).expanduser() / "policy" / config_hash(form)
-        record = entry / CHECK_FILE
+        entry = entry_dir(cache_dir, "policy", form)
         if (entry / "model.zip").exists():
-            trained_by = json.loads(record.read_text()).get("seed", seed) if record.is_file() else seed
-            return form if trained_by == seed else None
+            return form if check_record(entry).get("seed", seed) == seed else None
     return None
 
 

@@ -7,7 +7,7 @@ import json
 import pytest
 from omegaconf import OmegaConf
 
-from gsrl.cache import config_hash
+from gsrl.cache import entry_dir
 from gsrl.errors import ConfigError
 from gsrl.source import CHECK_FILE, trained_sb3
 
@@ -64,7 +64,7 @@ def test_a_policy_cached_under_the_old_retry_rule_is_kept_only_if_its_own_seed_t
     (entry,) = (tmp_path / "policy").glob("*/model.zip")
     key = json.loads((entry.parent / "key.json").read_text())
     del key["retry_stride"]  # the key's form before the new rule
-    old = entry.parent.rename(tmp_path / "policy" / config_hash(key))
+    old = entry.parent.rename(entry_dir(tmp_path, "policy", key))
     train(tmp_path, min_return=None)
     assert entry.parent.is_symlink() and entry.resolve() == (old / "model.zip").resolve()  # adopted
     entry.parent.unlink()
