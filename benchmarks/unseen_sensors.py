@@ -90,3 +90,19 @@ def residual_flow(obs: np.ndarray) -> np.ndarray:
     centre, half, a, b = _parts(len(obs))
     z = (np.asarray(obs, dtype=np.float64) - centre) / half
     return a @ (z + 0.45 * np.tanh(2 * (b / np.linalg.norm(b, 2)) @ z))
+
+
+def norm_twist(obs: np.ndarray) -> np.ndarray:
+    """o⁺ = A T(z), T turning each channel pair (z₀, z₁), (z₂, z₃), … by 0.8 ‖z‖² radians (an odd last
+    channel kept): turns keep every norm, so ‖z‖² and then z are recovered (invertible), and the
+    turn's angle reads every channel. Added on 2026-12-24 (session 37) before any run, as the check
+    of Pendulum's episode cut, chosen on ``cubic_turn`` and ``residual_flow``."""
+    centre, half, a, _ = _parts(len(obs))
+    z = (np.asarray(obs, dtype=np.float64) - centre) / half
+    angle = 0.8 * float(z @ z)
+    c, s = np.cos(angle), np.sin(angle)
+    y = z.copy()
+    pairs = len(z) // 2 * 2
+    y[0:pairs:2] = c * z[0:pairs:2] - s * z[1:pairs:2]
+    y[1:pairs:2] = s * z[0:pairs:2] + c * z[1:pairs:2]
+    return a @ y
