@@ -61,9 +61,9 @@ def episode_length(env, action) -> int:
     return length
 
 
-@pytest.mark.parametrize("env, cut, limit", [("pendulum", 50, 200), ("mountain_car", None, 200)])
+@pytest.mark.parametrize("env, cut, limit", [("pendulum", 10, 200), ("mountain_car", None, 200)])
 def test_the_env_the_loop_trains_in_cuts_episodes_at_the_envs_choice(compose_cfg, env, cut, limit):
-    """``env.adaptation_episode_steps`` cuts the training env's episodes (Pendulum: 50, more resets
+    """``env.adaptation_episode_steps`` cuts the training env's episodes (Pendulum: 10, more resets
     over the state box); null keeps ``max_episode_steps``; evaluation's episodes keep the limit."""
     cfg = compose_cfg(f"env={env}")
     assert cfg.env.adaptation_episode_steps == cut

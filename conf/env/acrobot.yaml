@@ -1,7 +1,7 @@
 id: Acrobot-v1
 full_state_init: true      # training env resets uniformly over the state box of gsrl.envs (see README)
 max_episode_steps: null    # null: gymnasium's registered limit (500)
-adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; Pendulum, CartPole: 50)
+adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; CartPole: 50, Pendulum: 10)
 competent_return: -100     # a source policy the framework trains must reach this: gymnasium's spec.reward_threshold
 lookahead: 3               # λ here: f's rollouts grow errors ×128 (p99) by 3 steps and ×2,325 by 10; at 10 μ inflated its velocities (with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)

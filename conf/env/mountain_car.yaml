@@ -1,7 +1,7 @@
 id: MountainCar-v0
 full_state_init: true      # training env resets uniformly over the state space (paper, section 5)
 max_episode_steps: null    # null: gymnasium's registered limit (200)
-adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; Pendulum, CartPole: 50)
+adaptation_episode_steps: null   # the env the loop trains in cuts its episodes here (null: max_episode_steps; CartPole: 50, Pendulum: 10)
 competent_return: -130     # a source policy the framework trains must reach this: the zoo DQNs score -100 to -125 (not gymnasium's -110)
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)

@@ -8,7 +8,7 @@ defaults:
 id: Pendulum-v1
 full_state_init: true      # training env resets uniformly over θ ∈ [-π, π], θ̇ ∈ [-8, 8]
 max_episode_steps: null    # null: gymnasium's registered limit (200)
-adaptation_episode_steps: 50   # the env the loop trains in cuts its episodes here (null: max_episode_steps): 4× the resets, so its buffer is not mostly a balanced pendulum
+adaptation_episode_steps: 10   # the env the loop trains in cuts its episodes here (null: max_episode_steps): 20× the resets, so its buffer covers the box, not mostly a balanced pendulum (at 50 the mixing sensors fit visited states only; benchmarks/README.md, session 37)
 competent_return: -200     # a source policy the framework trains must reach this: no gymnasium threshold; the zoo's SAC scores about -100, one that never swings up -1,000 or below
 lookahead: 10              # λ here: the paper's
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
