@@ -1,10 +1,11 @@
 """The label-free declaration under other thresholds, re-derived from logged runs (no rerun needed).
 
-    python benchmarks/label_free_thresholds.py 'LABEL=DIR[,DIR...]' ... [--floors 0.05 0.02] [--slack 3]
+    python benchmarks/label_free_thresholds.py 'LABEL=DIR[,DIR...]' ... [--floors 0.004 0.005] [--slack 2]
 
 Each evaluation's declaration is recomputed by benchmarks/label_free.py's rule from the logged
-``label_free/*`` signals, once per ``FIT_FLOOR`` given, with ``FIT_SLACK`` = ``--slack`` (the
-other constants as in gsrl.confidence):
+``label_free/*`` signals (the median pair's residual since session 35), once per ``FIT_FLOOR``
+given, with ``FIT_SLACK`` = ``--slack`` (defaults: today's, gsrl.confidence's, as are the other
+constants):
 per group of dirs, the declaring evaluations and the wrong ones, the runs with a wrong declaration,
 and the recovered runs declared at the end (recall).
 """
@@ -14,6 +15,8 @@ from __future__ import annotations
 import argparse
 
 import label_free as lf
+
+from gsrl.confidence import FIT_FLOOR, FIT_SLACK
 
 
 def group_cells(jobs: list) -> str:
@@ -29,8 +32,8 @@ def group_cells(jobs: list) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("groups", nargs="+", help="LABEL=DIR[,DIR...]")
-    parser.add_argument("--floors", nargs="+", type=float, default=[0.05, 0.02])
-    parser.add_argument("--slack", type=float, default=3.0, help="FIT_SLACK (3 until 2026-12-20)")
+    parser.add_argument("--floors", nargs="+", type=float, default=[FIT_FLOOR], help="FIT_FLOOR values")
+    parser.add_argument("--slack", type=float, default=FIT_SLACK, help="FIT_SLACK")
     args = parser.parse_args()
     lf.FIT_SLACK = args.slack
     groups = {g.split("=", 1)[0]: lf.finished_jobs(g.split("=", 1)[1].split(",")) for g in args.groups}
