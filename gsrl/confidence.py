@@ -33,6 +33,7 @@ import torch
 
 from gsrl.consistency import gather_targets, window_rollouts
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
+from gsrl.policies import close_actions
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
@@ -138,7 +139,7 @@ class Confidence:
             return {"label_free/confidence": 0.0, "label_free/declared": False, "label_free/alarm": False}
         residuals, actions, translations = probe
         acting = agent.selected
-        agree = (actions == actions[acting]).mean(1)  # (P,) each member vs the acting one
+        agree = self.same_actions(agent.policy, actions, actions[acting]).mean(1)  # (P,) vs the acting one
         distinct = agree < DISTINCT
         rival = int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
@@ -182,7 +183,7 @@ class Confidence:
     @torch.no_grad()
     def probe(self, agent: Any) -> tuple[np.ndarray, np.ndarray, torch.Tensor] | None:
         """On a fixed-seed draw of buffered windows: every member's scale-free residual (P,), π's
-        actions through each member on the windows' starts (P, W), and the translations (P, W, d)."""
+        actions through each member on the windows' starts (P, W, A), and the translations (P, W, d)."""
         buf, tr = agent.buffer, agent.translator
         if buf.size == 0:
             return None
@@ -191,14 +192,14 @@ class Confidence:
         x0 = tr(torch.from_numpy(buf.start[idx]))  # (P, W, d) old units
         y = tr.encode(torch.from_numpy(buf.future[idx, k[:, 0]]))  # (P, W, d) normalised
         residuals = probe_residuals(agent, x0, y, idx, k, median_scale_free_error).numpy()
-        actions = np.stack([self.action_codes(agent.policy, x0[m]) for m in range(tr.members)])
+        actions = np.stack([agent.policy.act(x0[m]).numpy().reshape(len(idx), -1) for m in range(tr.members)])
         return residuals, actions, tr.to_normalised(x0)
 
-    def action_codes(self, policy: Any, obs: torch.Tensor) -> np.ndarray:
-        """π's actions as comparable codes: indices, or continuous actions' first entry in steps of
-        ``tolerance``."""
-        actions = policy.act(obs).numpy().reshape(len(obs), -1)[:, 0]
-        return actions if policy.n_actions else np.round(actions / self.tolerance)
+    def same_actions(self, policy: Any, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Where π's actions (..., W, A) through two translations count as the same, as evaluation
+        counts them: equal indices, or continuous actions within ``tolerance`` in every entry (until
+        session 37: bins of ``tolerance`` wide, so two torques 0.01 apart could fall in two bins)."""
+        return (a == b).all(-1) if policy.n_actions else close_actions(a, b, self.tolerance)
 
     def describe_alarm(
         self, alarm: bool, acting: int, rival: int | None, agree: np.ndarray, translations: torch.Tensor

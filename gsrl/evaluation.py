@@ -14,7 +14,7 @@ import torch
 
 from gsrl.envs import make_env
 from gsrl.perturbations import ObsFn
-from gsrl.policies import Policy, env_action, policy_actions
+from gsrl.policies import Policy, close_actions, env_action, policy_actions
 from gsrl.specs import EnvSpec
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # observations (N, d) -> actions (N,)
@@ -175,7 +175,7 @@ class Evaluator:
 
     def close(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Continuous actions (..., A) that agree: every entry within ``action_tolerance`` (broadcast)."""
-        return (np.abs(a - b) < self.action_tolerance).all(-1)
+        return close_actions(a, b, self.action_tolerance)
 
     def balanced_agreement(self, actions: np.ndarray) -> float:
         """Agreement averaged over π's own actions on the grid (each action's states weigh alike), so

@@ -211,6 +211,12 @@ def random_action(space: gym.spaces.Space, rng: np.random.Generator) -> int | np
     return rng.uniform(space.low, space.high).astype(np.float32)
 
 
+def close_actions(a: np.ndarray, b: np.ndarray, tolerance: float) -> np.ndarray:
+    """Where continuous actions (..., A) count as the same for π's user: every entry within
+    ``tolerance`` (eval.action_tolerance; broadcast), as evaluation and the label-free alarm count them."""
+    return (np.abs(a - b) < tolerance).all(-1)
+
+
 def epsilon_greedy(
     space: gym.spaces.Space,
     rng: np.random.Generator,
