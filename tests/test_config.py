@@ -162,7 +162,8 @@ def test_the_env_chooses_lookahead_and_the_command_line_wins(compose_cfg, env):
 @pytest.mark.parametrize("env", ["mountain_car", "cartpole", "acrobot", "pendulum"])
 def test_acrobot_with_the_oracle_takes_its_own_values_and_the_command_line_wins(compose_cfg, env):
     """conf/env_forward_model/acrobot_oracle.yaml specialises Acrobot with the true dynamics (λ = 1,
-    reflections, the clip); the learned f and every other env keep their env's values."""
+    reflections, the clip, one update per env step); the learned f and every other env keep their
+    env's values."""
     for forward_model in ("oracle", "learned"):
         cfg = compose_cfg(f"env={env}", f"forward_model={forward_model}")
         s = settings_from(cfg.adaptation)
@@ -170,6 +171,7 @@ def test_acrobot_with_the_oracle_takes_its_own_values_and_the_command_line_wins(
         own = OmegaConf.load(CONF / "env" / f"{env}.yaml")
         assert cfg.lookahead == (1 if special else own.lookahead)
         assert (s.reflections, s.max_grad_norm) == ((True, 1.0) if special else (False, None))
+        assert s.gradient_steps == (1 if special else own.gradient_steps)
     override = compose_cfg(
         "env=acrobot", "forward_model=oracle", "lookahead=3", "adaptation.max_grad_norm=null"
     )

@@ -7,7 +7,7 @@ lookahead: 3               # λ here: f's rollouts grow errors ×128 (p99) by 3 
 scale_free_delta: 0.02     # adaptation.scale_free_delta here: Huber δ of the scale-free loss (caps walls, clips)
 scale_free_loss: auto      # adaptation.scale_free_loss here: with the oracle only (with a learned f: not measured)
 rank_input: false          # off, as on Pendulum (cos/sin channels); not measured in the loop here
-gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
+gradient_steps: 2          # adaptation.gradient_steps here: with the learned f, two updates per env step fit the held-out mixing sensors further (benchmarks/README.md, session 37); the oracle keeps 1
 circle_outputs: true       # adaptation.circle_outputs here: μ's (cos, sin) pairs on the unit circle (without: μ inflated them, f being bounded)
 reflections: false         # adaptation.reflections here (on with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 max_grad_norm: null        # adaptation.max_grad_norm here (1.0 with the oracle: conf/env_forward_model/acrobot_oracle.yaml)

@@ -6,3 +6,4 @@
 lookahead: 1        # λ: the oracle's rollouts are exact, so one step; 3 was not measured with these
 reflections: true   # adaptation.reflections: the unforced double pendulum is mirror-symmetric
 max_grad_norm: 1.0  # adaptation.max_grad_norm: a member's norm ran 0.05 → 2,000 in 50 updates
+gradient_steps: 1   # adaptation.gradient_steps: as measured in sessions 28-30 (2: not measured with the oracle)
