@@ -197,8 +197,8 @@ class Confidence:
 
     def same_actions(self, policy: Any, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Where π's actions (..., W, A) through two translations count as the same, as evaluation
-        counts them: equal indices, or continuous actions within ``tolerance`` in every entry (until
-        session 37: bins of ``tolerance`` wide, so two torques 0.01 apart could fall in two bins)."""
+        counts them: equal indices, or continuous actions within ``tolerance`` in every entry (not bins
+        of that width, which split two torques 0.01 apart and made rivals of near twins)."""
         return (a == b).all(-1) if policy.n_actions else close_actions(a, b, self.tolerance)
 
     def describe_alarm(
