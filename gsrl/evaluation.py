@@ -171,10 +171,7 @@ class Evaluator:
         within ``action_tolerance`` in every entry."""
         if self.policy.n_actions:
             return actions == self.grid_actions
-        return self.close(actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1))
-
-    def close(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Continuous actions (..., A) that agree: every entry within ``action_tolerance`` (broadcast)."""
+        a, b = actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1)
         return close_actions(a, b, self.action_tolerance)
 
     def balanced_agreement(self, actions: np.ndarray) -> float:
@@ -200,7 +197,7 @@ class Evaluator:
             theirs = np.bincount(self.grid_actions, minlength=self.policy.n_actions) / len(actions)
             return float(ours @ theirs)
         a, b = actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1)
-        return float(self.close(a[:, None], b[None]).mean())
+        return float(close_actions(a[:, None], b[None], self.action_tolerance).mean())
 
     def _errors(self, translated: torch.Tensor, truth: np.ndarray) -> torch.Tensor:
         return self.normalised(translated) - self.normalised(torch.as_tensor(truth))
