@@ -9,8 +9,8 @@ before the change — at every evaluation:
   wall, a clip — cannot set it), against f's own residual on held-out old data in the same units
   (``floor``): a right μ is as consistent as f allows, no more;
 - **margin**: the best residual among the *distinct* members (those that drive π to other actions on
-  the probe states, not merely other weights) over the acting one's: no rival explains the data
-  almost as well;
+  the probe states, not merely other weights, and are not the acting one's twins) over the acting
+  one's: no rival explains the data almost as well;
 - **stability**: the acting translation of fixed probe observations has barely moved since the
   previous evaluation.
 
@@ -48,7 +48,7 @@ FIT_SLACK, FIT_FLOOR = 2.0, 0.005
 # right μ of MountainCar's and CartPole's learned f (at most 0.019 in session 35)
 FIT_MOST = 0.05
 ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
-DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this are distinct
+DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this (and not twins) are distinct
 STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation
 STREAK = 2  # evaluations in a row with every term at 1 and no alarm before the run is declared
 
@@ -112,6 +112,15 @@ def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR, slack: float = FIT
     return min(slack * floor + fit_floor, FIT_MOST)
 
 
+def best_rival(residuals: np.ndarray, agree: np.ndarray, gap: np.ndarray) -> int | None:
+    """The most consistent member that is another answer, not the acting one's twin: it drives π
+    elsewhere on more than 1 − DISTINCT of the probe states *and* its translation lies farther than
+    STABLE from the acting one's (the wobble the stability term accepts of the acting member itself
+    between evaluations; where π is steep, a twin that close still changes its actions)."""
+    distinct = (agree < DISTINCT) & (gap > STABLE)
+    return int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
+
+
 def ramp(value: float, zero: float, one: float) -> float:
     """0 at ``zero``, 1 at ``one``, linear between (either direction), clipped."""
     return float(np.clip((value - zero) / (one - zero), 0.0, 1.0))
@@ -140,8 +149,8 @@ class Confidence:
         residuals, actions, translations = probe
         acting = agent.selected
         agree = self.same_actions(agent.policy, actions, actions[acting]).mean(1)  # (P,) vs the acting one
-        distinct = agree < DISTINCT
-        rival = int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
+        gaps = (translations - translations[acting]).pow(2).mean(1).numpy()  # (P, d) mean square, half-ranges
+        rival = best_rival(residuals, agree, np.sqrt(gaps.mean(-1)))
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
         drift = self.drift(agent, acting)
         allowed = fit_allowance(self.floor)
@@ -151,7 +160,7 @@ class Confidence:
             "stability": ramp(drift, 2 * STABLE, STABLE),
         }
         alarm = bool(self.at_risk_channels) or (rival is not None and margin < ALARM_MARGIN)
-        self.alarm = self.describe_alarm(alarm, acting, rival, agree, translations) if alarm else {}
+        self.alarm = self.describe_alarm(acting, rival, agree, gaps) if alarm else {}
         confidence = min(terms.values())
         self.streak = self.streak + 1 if confidence >= 1.0 and not alarm else 0
         declared = self.streak >= STREAK
@@ -202,13 +211,13 @@ class Confidence:
         return (a == b).all(-1) if policy.n_actions else close_actions(a, b, self.tolerance)
 
     def describe_alarm(
-        self, alarm: bool, acting: int, rival: int | None, agree: np.ndarray, translations: torch.Tensor
+        self, acting: int, rival: int | None, agree: np.ndarray, gaps: np.ndarray
     ) -> dict[str, Any]:
         """What the alarm is about: the channels π reads that f cannot pin down, and the rival member
         with the fraction of probe states where it drives π elsewhere and the channels it differs in most."""
         out: dict[str, Any] = {"at_risk_channels": self.at_risk_channels}
         if rival is not None:
-            gap = (translations[rival] - translations[acting]).pow(2).mean(0).sqrt().numpy()
+            gap = np.sqrt(gaps[rival])
             order = np.argsort(-gap)
             out |= {
                 "members": [acting, rival],

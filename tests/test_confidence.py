@@ -17,6 +17,7 @@ from gsrl.confidence import (
     FIT_MOST,
     FIT_SLACK,
     Confidence,
+    best_rival,
     fit_allowance,
     median_scale_free_error,
     scale_free_rmse,
@@ -161,3 +162,14 @@ def test_members_drive_pi_alike_where_evaluation_says_their_actions_agree():
     assert confidence.same_actions(continuous, a, b).tolist() == [True, False, True]
     indices = np.array([[1], [2]]), np.array([[1], [0]])
     assert confidence.same_actions(discrete, *indices).tolist() == [True, False]
+
+
+def test_a_twin_of_the_acting_member_is_no_rival_however_it_drives_pi():
+    """Member 1 changes π's actions on 20 % of the probe states but lies 0.005 from the acting
+    translation (within its accepted wobble): not another answer. Member 2, as far as a mirror image,
+    is the rival even when less consistent; with no member apart, there is none."""
+    residuals, agree = np.array([0.004, 0.004, 0.4]), np.array([1.0, 0.8, 0.2])
+    assert best_rival(residuals, agree, np.array([0.0, 0.005, 1.2])) == 2
+    assert best_rival(residuals, agree, np.array([0.0, 0.05, 1.2])) == 1
+    assert best_rival(residuals, agree, np.array([0.0, 0.005, 0.01])) is None
+    assert best_rival(residuals, np.array([1.0, 0.95, 0.95]), np.array([0.0, 0.5, 1.2])) is None
