@@ -20,7 +20,7 @@ import torch
 from omegaconf import DictConfig
 
 from gsrl.checkpoint import env_state, load_env_state
-from gsrl.confidence import Confidence, forward_model_floor
+from gsrl.confidence import Confidence, fit_allowance, forward_model_floor
 from gsrl.config import build
 from gsrl.consistency import (
     MIN_VAR,
@@ -36,7 +36,7 @@ from gsrl.consistency import (
 from gsrl.dynamics import ForwardModel, collect_transitions, forward_model_errors
 from gsrl.envs import training_env
 from gsrl.evaluation import Actor, Evaluator
-from gsrl.identifiability import identifiability
+from gsrl.identifiability import flow_shifts, identifiability
 from gsrl.optim import FusedAdam, clip_member_gradients
 from gsrl.policies import Policy, action_layout, epsilon_greedy
 from gsrl.population import Population
@@ -342,9 +342,20 @@ class GSRLRun(TranslatorRun):
         )
         floor = forward_model_floor(self.forward_model, validation, cfg.lookahead, half_range)
         self.confidence = Confidence(floor, identified["identifiability/at_risk_channels"], names, tolerance)
+        phase = flow_shifts(
+            self.forward_model,
+            self.policy,
+            validation,
+            cfg.lookahead,
+            half_range,
+            tolerance,
+            fit_allowance(floor),
+            cfg.eval.agreement_threshold,
+        )
         return {
             **forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range),
             **identified,
+            **phase,
             "label_free/floor": floor,
             **self.resolved,
         }

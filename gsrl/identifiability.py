@@ -14,6 +14,13 @@ A third says whether f's λ-step targets are stable: how much its rollout magnif
 the start. Acrobot's magnifies it ×128 at λ = 3 and ×2,300 at λ = 10 (99th percentile; MountainCar
 ×2, CartPole ×3 at λ = 10): there even the right translator drifted off (at λ = 3, not at λ = 1),
 because its residual error, magnified, drives the fit (benchmarks/README.md, "Acrobot").
+
+A fourth says whether they pin down the *phase*: the truth moved τ steps along f's flow (one
+constant action) is another translator, consistent wherever the actions matter little. On
+MountainCar, whose push is weak beside gravity, the truth shifted 1–3 steps fits old data about as
+well as the truth (within the declaration's allowance) though π's actions change on 3–8 % of the
+grid: neither the loop nor the declaration can rule such a shift out, and the loop's choice rests
+on the translator's bias (benchmarks/README.md, session 38).
 """
 
 from __future__ import annotations
@@ -24,8 +31,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from gsrl.confidence import median_scale_free_error
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
-from gsrl.policies import Policy
+from gsrl.policies import Policy, close_actions
 
 log = logging.getLogger(__name__)
 SHIFT = 0.1  # the probing shift, in half-ranges of the channel
@@ -33,6 +41,7 @@ AMBIGUOUS = 0.01  # an offset residual below this: the dynamics carry the shift 
 AT_RISK = 0.01  # π's actions change on more than this fraction of states under the shift
 GROWTH_PROBE = 1e-3  # the start error probed for the rollout's growth, in half-ranges (linear regime)
 UNSTABLE_GROWTH = 100.0  # 99th-percentile growth above this: f's λ-step targets are unstable
+FLOW_STEPS = 3  # the flow shifts probed: τ = 1 … FLOW_STEPS steps of one constant action
 
 
 @torch.no_grad()
@@ -144,4 +153,79 @@ def identifiability(
         "identifiability/rollout_growth_median": median,
         "identifiability/rollout_growth_p99": p99,
         "identifiability/unstable_rollout": p99 > UNSTABLE_GROWTH,
+    }
+
+
+def constant_actions(policy: Policy, data: Transitions) -> list[np.ndarray]:
+    """The actions a flow shift is held at: every index, or for continuous actions the middle of the
+    range the old data spans (the weakest push)."""
+    if policy.n_actions:
+        return [np.array(a) for a in range(policy.n_actions)]
+    return [(data.actions.min(0) + data.actions.max(0)) / 2]
+
+
+@torch.no_grad()
+def flow_shift(f: ForwardModel, obs: torch.Tensor, action: np.ndarray, steps: int) -> torch.Tensor:
+    """Old observations (N, d) moved ``steps`` steps along f's flow under one constant ``action``."""
+    actions = torch.as_tensor(np.broadcast_to(action, (len(obs), steps, *np.shape(action))).copy())
+    return rollout(f, obs, actions)[:, -1]
+
+
+@torch.no_grad()
+def flow_shifts(
+    f: ForwardModel,
+    policy: Policy,
+    data: Transitions,
+    lookahead: int,
+    half_range: np.ndarray,
+    tolerance: float,
+    allowance: float,
+    agreement: float,
+) -> dict[str, Any]:
+    """Summary entries: per shift τ, how consistent the truth moved τ steps along f's flow looks on
+    old windows (the declaration's statistic, the most consistent constant action) and on what
+    fraction of old states it changes π's actions; the longest shift the declaration's
+    ``allowance`` admits (0: none), with a warning where π cares about it more than the recovery
+    criterion's ``agreement`` allows."""
+    windows, acts, future = lookahead_windows(data, lookahead)
+    start, actions = torch.as_tensor(windows, dtype=torch.float32), torch.as_tensor(acts)
+    future = torch.as_tensor(future, dtype=torch.float32)
+    obs, scale = (
+        torch.as_tensor(data.obs, dtype=torch.float32),
+        torch.as_tensor(half_range, dtype=torch.float32),
+    )
+    d, truth_actions = start.shape[1], policy.act(obs).numpy().reshape(len(obs), -1)
+    residuals, changes = [], []
+    for steps in range(1, FLOW_STEPS + 1):
+        best = (np.inf, 0.0)
+        for action in constant_actions(policy, data):
+            moved_future = flow_shift(f, future.reshape(-1, d), action, steps).reshape(future.shape) / scale
+            pred = rollout(f, flow_shift(f, start, action, steps), actions) / scale
+            residual = float(
+                median_scale_free_error((pred - moved_future).reshape(-1, d), moved_future.reshape(-1, d))
+            )
+            moved = policy.act(flow_shift(f, obs, action, steps)).numpy().reshape(len(obs), -1)
+            same = (
+                (moved == truth_actions).all(1)
+                if policy.n_actions
+                else close_actions(moved, truth_actions, tolerance)
+            )
+            best = min(best, (residual, float(1 - same.mean())))
+        residuals.append(best[0])
+        changes.append(best[1])
+    hidden = max((k + 1 for k, r in enumerate(residuals) if r <= allowance), default=0)
+    if hidden and changes[hidden - 1] > 1 - agreement:
+        log.warning(
+            "identifiability: the truth moved %d steps along f's flow fits old data within the declaration's "
+            "allowance (residual %.4f <= %.4f) yet changes π's actions on %.0f%% of old states: the dynamics "
+            "barely pin the phase, so neither the loop nor the declaration can rule such a shift out",
+            hidden,
+            residuals[hidden - 1],
+            allowance,
+            100 * changes[hidden - 1],
+        )
+    return {
+        "identifiability/flow_shift_residual": residuals,
+        "identifiability/flow_shift_changes": changes,
+        "identifiability/hidden_flow_shift": hidden,
     }

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from gsrl.dynamics import ORACLES, collect_transitions
-from gsrl.identifiability import AMBIGUOUS, UNSTABLE_GROWTH, identifiability
+from gsrl.identifiability import AMBIGUOUS, FLOW_STEPS, UNSTABLE_GROWTH, flow_shifts, identifiability
 from gsrl.policies import heuristic
 from gsrl.specs import env_spec
 
@@ -86,3 +86,25 @@ def test_acrobots_ten_step_targets_are_flagged_unstable_and_one_step_targets_are
     valley = measure("MountainCar-v0", heuristic("MountainCar-v0"))
     assert 0.5 < valley["identifiability/rollout_growth_median"] < 2
     assert not valley["identifiability/unstable_rollout"]
+
+
+def shifts(env_id: str, allowance: float, agreement: float = 0.95) -> dict:
+    spec = env_spec(env_id)
+    data = collect_transitions(env_id, heuristic(env_id), 1500, 0.3, 1, True)
+    half_range = (spec.obs_high - spec.obs_low) / 2
+    return flow_shifts(ORACLES[env_id](), heuristic(env_id), data, 10, half_range, 0.2, allowance, agreement)
+
+
+def test_mountaincars_weak_push_leaves_the_phase_along_its_flow_barely_pinned(caplog):
+    """MountainCar's truth moved along the flow stays nearly consistent (the push is weak beside
+    gravity), more so the shorter the shift; Pendulum's torque pins the phase. Where a shift the
+    allowance admits changes π's actions beyond the criterion's bar, the log says so."""
+    car, pendulum = shifts("MountainCar-v0", 0.005), shifts("Pendulum-v1", 0.005)
+    residuals = car["identifiability/flow_shift_residual"]
+    assert len(residuals) == FLOW_STEPS and residuals == sorted(residuals)
+    assert residuals[0] < 0.005 < residuals[-1] and car["identifiability/hidden_flow_shift"] >= 1
+    assert pendulum["identifiability/flow_shift_residual"][0] > 5 * residuals[0]
+    assert pendulum["identifiability/hidden_flow_shift"] == 0
+    with caplog.at_level(logging.WARNING, logger="gsrl.identifiability"):
+        strict = shifts("MountainCar-v0", 0.005, agreement=0.999)
+    assert "barely pin the phase" in caplog.text and strict["identifiability/flow_shift_changes"][0] > 0.001
