@@ -340,7 +340,10 @@ class GSRLRun(TranslatorRun):
             tolerance,
             self.spec.termination_box,
         )
-        floor = forward_model_floor(self.forward_model, validation, cfg.lookahead, half_range)
+        discrete = bool(self.policy.n_actions)
+        floor = forward_model_floor(
+            self.forward_model, validation, cfg.lookahead, half_range, discrete, tolerance
+        )
         self.confidence = Confidence(floor, identified["identifiability/at_risk_channels"], names, tolerance)
         phase = flow_shifts(
             self.forward_model,

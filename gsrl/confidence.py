@@ -6,8 +6,9 @@ before the change — at every evaluation:
 - **fit**: the acting member's consistency residual on probe pairs of the buffer, scale-free (each
   pair's RMS of μ(o⁺_{s+k+1}) − f^{k+1}(μ(o⁺_s)) over the spread of μ's translations, so shrinking
   μ cannot win it; the median pair's, so the few pairs whose future a tiny start error changes — a
-  wall, a clip — cannot set it), against f's own residual on held-out old data in the same units
-  (``floor``): a right μ is as consistent as f allows, no more;
+  wall, a clip — cannot set it; or the median of the pairs whose window's actions changed, where
+  larger, since only they see μ moved along the flow), against f's own residual on held-out old
+  data in the same units (``floor``): a right μ is as consistent as f allows, no more;
 - **margin**: the best residual among the *distinct* members (those that drive π to other actions on
   the probe states, not merely other weights, and are not the acting one's twins) over the acting
   one's: no rival explains the data almost as well;
@@ -63,11 +64,36 @@ def scale_free_rmse(residual: torch.Tensor, values: torch.Tensor) -> torch.Tenso
     return scale_free(residual, values).pow(2).mean((-2, -1)).sqrt()
 
 
-def median_scale_free_error(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
-    """The median sample's RMS over d of ``residual`` (..., N, d) -> (...), scale-free as in
-    :func:`scale_free_rmse`: the typical sample, which a few outliers cannot move."""
-    errors = scale_free(residual, values).pow(2).mean(-1).sort(-1).values
-    return errors[..., errors.shape[-1] // 2].sqrt()
+def sample_errors(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """Each sample's RMS over d of ``residual`` (..., N, d) -> (..., N), scale-free as in
+    :func:`scale_free_rmse` (the spread of ``values`` over all N samples)."""
+    return scale_free(residual, values).pow(2).mean(-1).sqrt()
+
+
+def typical(errors: torch.Tensor) -> torch.Tensor:
+    """The median of ``errors`` (..., N) over N (the upper one): the typical sample, which a few
+    outliers cannot move."""
+    return errors.sort(-1).values[..., errors.shape[-1] // 2]
+
+
+def fit_residual(errors: torch.Tensor, switched: np.ndarray) -> torch.Tensor:
+    """The residual the fit term reads from sample errors (..., N): the typical sample's, or the
+    typical *switched* sample's (its window's actions changed before its future step) where that is
+    larger. Only switched samples see a translation moved along the flow of the window's action:
+    elsewhere the flow commutes with itself, and on MountainCar the truth shifted three steps looks
+    as consistent as the truth (benchmarks/README.md, session 38)."""
+    whole = typical(errors)
+    if not switched.any():
+        return whole
+    return torch.maximum(whole, typical(errors[..., torch.from_numpy(switched)]))
+
+
+def action_changed(actions: np.ndarray, discrete: bool, tolerance: float) -> np.ndarray:
+    """Per window (W, λ[, A]) and step j, whether one of its actions 0 … j differs from its first
+    (W, λ): the samples whose future saw a change of action (continuous: beyond ``tolerance``)."""
+    a = actions.reshape(*actions.shape[:2], -1)
+    same = (a == a[:, :1]).all(-1) if discrete else close_actions(a, a[:, :1], tolerance)
+    return np.logical_or.accumulate(~same, axis=1)
 
 
 def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -95,15 +121,31 @@ def probe_residuals(
 
 
 @torch.no_grad()
-def forward_model_floor(f: ForwardModel, data: Transitions, lookahead: int, half_range: np.ndarray) -> float:
-    """f's own scale-free λ-step residual (the median sample's) from true old starts on held-out old
+def forward_model_floor(
+    f: ForwardModel,
+    data: Transitions,
+    lookahead: int,
+    half_range: np.ndarray,
+    discrete: bool,
+    tolerance: float,
+) -> float:
+    """f's own scale-free λ-step residual (:func:`fit_residual`) from true old starts on held-out old
     data: how consistent a perfect translator can look through this f (≈ 0 for the true dynamics)."""
     start, actions, future = lookahead_windows(data, lookahead)
     scale = torch.as_tensor(half_range, dtype=torch.float32)
     pred = rollout(f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions)) / scale
     truth = torch.as_tensor(future, dtype=torch.float32) / scale
-    d = truth.shape[-1]  # every step of every window as one sample
-    return float(median_scale_free_error((pred - truth).reshape(-1, d), truth.reshape(-1, d)))
+    return float(window_fit_residual(pred, truth, actions, discrete, tolerance))
+
+
+def window_fit_residual(
+    pred: torch.Tensor, truth: torch.Tensor, actions: np.ndarray, discrete: bool, tolerance: float
+) -> torch.Tensor:
+    """:func:`fit_residual` of λ-step predictions against their truths (N, λ, d), every step of every
+    window one sample, its actions (N, λ[, A]) telling the switched ones."""
+    d = truth.shape[-1]
+    errors = sample_errors((pred - truth).reshape(-1, d), truth.reshape(-1, d))
+    return fit_residual(errors, action_changed(actions, discrete, tolerance).reshape(-1))
 
 
 def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR, slack: float = FIT_SLACK) -> float:
@@ -146,8 +188,10 @@ class Confidence:
         probe = self.probe(agent)
         if probe is None:  # no window stored yet: nothing to judge
             return {"label_free/confidence": 0.0, "label_free/declared": False, "label_free/alarm": False}
-        residuals, actions, translations = probe
+        errors, switched, actions, translations = probe
+        residuals = typical(errors).numpy()  # (P,): each member's typical pair, for the margin
         acting = agent.selected
+        fit = float(fit_residual(errors[acting], switched))
         agree = self.same_actions(agent.policy, actions, actions[acting]).mean(1)  # (P,) vs the acting one
         gaps = (translations - translations[acting]).pow(2).mean(1).numpy()  # (P, d) mean square, half-ranges
         rival = best_rival(residuals, agree, np.sqrt(gaps.mean(-1)))
@@ -155,7 +199,7 @@ class Confidence:
         drift = self.drift(agent, acting)
         allowed = fit_allowance(self.floor)
         terms = {
-            "fit": ramp(residuals[acting], 2 * allowed, allowed),
+            "fit": ramp(fit, 2 * allowed, allowed),
             "margin": 1.0 if rival is None else ramp(margin, 1.0, ALARM_MARGIN),
             "stability": ramp(drift, 2 * STABLE, STABLE),
         }
@@ -170,6 +214,7 @@ class Confidence:
             "label_free/declared": declared,
             "label_free/alarm": alarm,
             "label_free/residual": float(residuals[acting]),
+            "label_free/fit_residual": fit,
             "label_free/floor": self.floor,
             "label_free/margin": margin if np.isfinite(margin) else None,
             "label_free/drift": drift if np.isfinite(drift) else None,
@@ -190,9 +235,10 @@ class Confidence:
         return drift
 
     @torch.no_grad()
-    def probe(self, agent: Any) -> tuple[np.ndarray, np.ndarray, torch.Tensor] | None:
-        """On a fixed-seed draw of buffered windows: every member's scale-free residual (P,), π's
-        actions through each member on the windows' starts (P, W, A), and the translations (P, W, d)."""
+    def probe(self, agent: Any) -> tuple[torch.Tensor, np.ndarray, np.ndarray, torch.Tensor] | None:
+        """On a fixed-seed draw of buffered windows: every member's scale-free pair errors (P, W), the
+        pairs whose window's actions changed before their future (W,), π's actions through each member
+        on the windows' starts (P, W, A), and the translations (P, W, d)."""
         buf, tr = agent.buffer, agent.translator
         if buf.size == 0:
             return None
@@ -200,9 +246,10 @@ class Confidence:
         idx, k = draw_probe(buf, np.random.default_rng(PROBE_SEED), PROBE_WINDOWS)
         x0 = tr(torch.from_numpy(buf.start[idx]))  # (P, W, d) old units
         y = tr.encode(torch.from_numpy(buf.future[idx, k[:, 0]]))  # (P, W, d) normalised
-        residuals = probe_residuals(agent, x0, y, idx, k, median_scale_free_error).numpy()
+        errors = probe_residuals(agent, x0, y, idx, k, sample_errors)
+        changed = action_changed(buf.actions[idx], bool(agent.policy.n_actions), self.tolerance)
         actions = np.stack([agent.policy.act(x0[m]).numpy().reshape(len(idx), -1) for m in range(tr.members)])
-        return residuals, actions, tr.to_normalised(x0)
+        return errors, changed[np.arange(len(idx)), k[:, 0]], actions, tr.to_normalised(x0)
 
     def same_actions(self, policy: Any, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Where π's actions (..., W, A) through two translations count as the same, as evaluation

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsrl.confidence import median_scale_free_error
+from gsrl.confidence import window_fit_residual
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 from gsrl.policies import Policy, close_actions
 
@@ -201,9 +201,7 @@ def flow_shifts(
         for action in constant_actions(policy, data):
             moved_future = flow_shift(f, future.reshape(-1, d), action, steps).reshape(future.shape) / scale
             pred = rollout(f, flow_shift(f, start, action, steps), actions) / scale
-            residual = float(
-                median_scale_free_error((pred - moved_future).reshape(-1, d), moved_future.reshape(-1, d))
-            )
+            residual = float(window_fit_residual(pred, moved_future, acts, bool(policy.n_actions), tolerance))
             moved = policy.act(flow_shift(f, obs, action, steps)).numpy().reshape(len(obs), -1)
             same = (
                 (moved == truth_actions).all(1)

@@ -17,10 +17,13 @@ from gsrl.confidence import (
     FIT_MOST,
     FIT_SLACK,
     Confidence,
+    action_changed,
     best_rival,
     fit_allowance,
-    median_scale_free_error,
+    fit_residual,
+    sample_errors,
     scale_free_rmse,
+    typical,
 )
 from gsrl.errors import ConfigError
 from gsrl.pipeline import run
@@ -119,7 +122,7 @@ def test_a_forward_model_too_coarse_to_vouch_for_a_fit_declares_nothing():
     coarse = Confidence(0.3, [], ("position", "velocity"), 0.2)
     for steps in (210, 210, 210):
         metrics = coarse.assess(agent, steps)
-    assert FIT_MOST < metrics["label_free/residual"] < FIT_SLACK * 0.3 + FIT_FLOOR
+    assert FIT_MOST < metrics["label_free/fit_residual"] < FIT_SLACK * 0.3 + FIT_FLOOR
     assert metrics["label_free/fit_term"] < 1.0 and not metrics["label_free/declared"]
     assert metrics["label_free/margin_term"] == metrics["label_free/stability_term"] == 1.0
     assert fit_allowance(0.3) == FIT_MOST and fit_allowance(0.0) == FIT_FLOOR
@@ -133,10 +136,10 @@ def test_the_fit_reads_the_typical_probe_pair_so_a_few_outliers_cannot_set_it():
     small = 0.01 * torch.randn(256, 2, generator=g)
     spiked = small.clone()
     spiked[:13] += 3.0
-    typical = median_scale_free_error(small, values)
+    usual = typical(sample_errors(small, values))
     assert scale_free_rmse(spiked, values) > 10 * scale_free_rmse(small, values)
-    assert median_scale_free_error(spiked, values) < 1.2 * typical
-    assert median_scale_free_error(small + 0.1, values) > 5 * typical
+    assert typical(sample_errors(spiked, values)) < 1.2 * usual
+    assert typical(sample_errors(small + 0.1, values)) > 5 * usual
 
 
 def test_assessing_changes_nothing_the_loop_uses():
@@ -173,3 +176,18 @@ def test_a_twin_of_the_acting_member_is_no_rival_however_it_drives_pi():
     assert best_rival(residuals, agree, np.array([0.0, 0.05, 1.2])) == 1
     assert best_rival(residuals, agree, np.array([0.0, 0.005, 0.01])) is None
     assert best_rival(residuals, np.array([1.0, 0.95, 0.95]), np.array([0.0, 0.5, 1.2])) is None
+
+
+def test_the_fit_reads_the_pairs_whose_actions_changed_where_they_fit_worse():
+    """A translation moved along the flow of the window's one action fits every pair whose actions
+    stayed the same (the flow commutes with itself) and misses where they changed: the fit reads the
+    larger of the typical pair and the typical switched pair; with no switch, the typical pair."""
+    actions = np.array([[1, 1, 1], [1, 0, 0], [2, 2, 2], [0, 0, 1]])
+    changed = action_changed(actions, discrete=True, tolerance=0.2)
+    assert changed.tolist() == [[False] * 3, [False, True, True], [False] * 3, [False, False, True]]
+    errors = torch.tensor([0.001, 0.002, 0.001, 0.001, 0.001, 0.03, 0.04])
+    switched = np.array([False, False, False, False, False, True, True])
+    assert float(fit_residual(errors, switched)) == pytest.approx(0.04)
+    assert float(fit_residual(errors, np.zeros(7, bool))) == pytest.approx(0.001)
+    torques = np.array([[[0.5], [0.6], [1.5]]])
+    assert action_changed(torques, discrete=False, tolerance=0.2).tolist() == [[False, False, True]]

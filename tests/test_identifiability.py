@@ -99,12 +99,13 @@ def test_mountaincars_weak_push_leaves_the_phase_along_its_flow_barely_pinned(ca
     """MountainCar's truth moved along the flow stays nearly consistent (the push is weak beside
     gravity), more so the shorter the shift; Pendulum's torque pins the phase. Where a shift the
     allowance admits changes π's actions beyond the criterion's bar, the log says so."""
-    car, pendulum = shifts("MountainCar-v0", 0.005), shifts("Pendulum-v1", 0.005)
+    car, pendulum = shifts("MountainCar-v0", 0.01), shifts("Pendulum-v1", 0.01)
     residuals = car["identifiability/flow_shift_residual"]
     assert len(residuals) == FLOW_STEPS and residuals == sorted(residuals)
-    assert residuals[0] < 0.005 < residuals[-1] and car["identifiability/hidden_flow_shift"] >= 1
+    assert residuals[0] < 0.01 < residuals[-1] and car["identifiability/hidden_flow_shift"] >= 1
     assert pendulum["identifiability/flow_shift_residual"][0] > 5 * residuals[0]
     assert pendulum["identifiability/hidden_flow_shift"] == 0
+    assert "barely pin the phase" not in caplog.text
     with caplog.at_level(logging.WARNING, logger="gsrl.identifiability"):
-        strict = shifts("MountainCar-v0", 0.005, agreement=0.999)
+        strict = shifts("MountainCar-v0", 0.01, agreement=0.999)
     assert "barely pin the phase" in caplog.text and strict["identifiability/flow_shift_changes"][0] > 0.001
