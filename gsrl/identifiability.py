@@ -16,11 +16,13 @@ the start. Acrobot's magnifies it ×128 at λ = 3 and ×2,300 at λ = 10 (99th p
 because its residual error, magnified, drives the fit (benchmarks/README.md, "Acrobot").
 
 A fourth says whether they pin down the *phase*: the truth moved τ steps along f's flow (one
-constant action) is another translator, consistent wherever the actions matter little. On
-MountainCar, whose push is weak beside gravity, the truth shifted 1–3 steps fits old data about as
-well as the truth (within the declaration's allowance) though π's actions change on 3–8 % of the
-grid: neither the loop nor the declaration can rule such a shift out, and the loop's choice rests
-on the translator's bias (benchmarks/README.md, session 38).
+constant action) is another translator, exactly consistent on every window that kept that action
+(the flow commutes with itself), so only windows whose actions changed can expose it (the fit reads
+them: gsrl.confidence.fit_residual). On MountainCar, whose push is weak beside gravity, a one-step
+shift still fits within the declaration's allowance (the DQN π's old data: 0.0046 against 0.005
+with the oracle) and changes π's actions on 4 % of old states; two steps do not (0.009). Where a
+shift the allowance admits changes π more than the recovery criterion allows, the log says so
+(benchmarks/README.md, session 38).
 """
 
 from __future__ import annotations
