@@ -34,7 +34,7 @@ import torch
 
 from gsrl.consistency import gather_targets, window_rollouts
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
-from gsrl.policies import close_actions
+from gsrl.policies import same_actions
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
@@ -92,8 +92,7 @@ def action_changed(actions: np.ndarray, discrete: bool, tolerance: float) -> np.
     """Per window (W, λ[, A]) and step j, whether one of its actions 0 … j differs from its first
     (W, λ): the samples whose future saw a change of action (continuous: beyond ``tolerance``)."""
     a = actions.reshape(*actions.shape[:2], -1)
-    same = (a == a[:, :1]).all(-1) if discrete else close_actions(a, a[:, :1], tolerance)
-    return np.logical_or.accumulate(~same, axis=1)
+    return np.logical_or.accumulate(~same_actions(a, a[:, :1], discrete, tolerance), axis=1)
 
 
 def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +191,10 @@ class Confidence:
         residuals = typical(errors).numpy()  # (P,): each member's typical pair, for the margin
         acting = agent.selected
         fit = float(fit_residual(errors[acting], switched))
-        agree = self.same_actions(agent.policy, actions, actions[acting]).mean(1)  # (P,) vs the acting one
+        discrete = bool(agent.policy.n_actions)  # π's actions alike as evaluation counts them:
+        agree = same_actions(actions, actions[acting], discrete, self.tolerance).mean(
+            1
+        )  # (P,) vs the acting one
         gaps = (translations - translations[acting]).pow(2).mean(1).numpy()  # (P, d) mean square, half-ranges
         rival = best_rival(residuals, agree, np.sqrt(gaps.mean(-1)))
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf
@@ -250,12 +252,6 @@ class Confidence:
         changed = action_changed(buf.actions[idx], bool(agent.policy.n_actions), self.tolerance)
         actions = np.stack([agent.policy.act(x0[m]).numpy().reshape(len(idx), -1) for m in range(tr.members)])
         return errors, changed[np.arange(len(idx)), k[:, 0]], actions, tr.to_normalised(x0)
-
-    def same_actions(self, policy: Any, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Where π's actions (..., W, A) through two translations count as the same, as evaluation
-        counts them: equal indices, or continuous actions within ``tolerance`` in every entry (not bins
-        of that width, which split two torques 0.01 apart and made rivals of near twins)."""
-        return (a == b).all(-1) if policy.n_actions else close_actions(a, b, self.tolerance)
 
     def describe_alarm(
         self, acting: int, rival: int | None, agree: np.ndarray, gaps: np.ndarray

@@ -35,7 +35,7 @@ import torch
 
 from gsrl.confidence import window_fit_residual
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
-from gsrl.policies import Policy, close_actions
+from gsrl.policies import Policy, same_actions
 
 log = logging.getLogger(__name__)
 SHIFT = 0.1  # the probing shift, in half-ranges of the channel
@@ -205,11 +205,7 @@ def flow_shifts(
             pred = rollout(f, flow_shift(f, start, action, steps), actions) / scale
             residual = float(window_fit_residual(pred, moved_future, acts, bool(policy.n_actions), tolerance))
             moved = policy.act(flow_shift(f, obs, action, steps)).numpy().reshape(len(obs), -1)
-            same = (
-                (moved == truth_actions).all(1)
-                if policy.n_actions
-                else close_actions(moved, truth_actions, tolerance)
-            )
+            same = same_actions(moved, truth_actions, bool(policy.n_actions), tolerance)
             best = min(best, (residual, float(1 - same.mean())))
         residuals.append(best[0])
         changes.append(best[1])

@@ -217,6 +217,12 @@ def close_actions(a: np.ndarray, b: np.ndarray, tolerance: float) -> np.ndarray:
     return (np.abs(a - b) < tolerance).all(-1)
 
 
+def same_actions(a: np.ndarray, b: np.ndarray, discrete: bool, tolerance: float) -> np.ndarray:
+    """Where actions (..., A) count as the same: equal indices, or continuous actions within
+    ``tolerance`` in every entry (:func:`close_actions`)."""
+    return (a == b).all(-1) if discrete else close_actions(a, b, tolerance)
+
+
 def epsilon_greedy(
     space: gym.spaces.Space,
     rng: np.random.Generator,

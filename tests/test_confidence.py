@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -154,17 +153,6 @@ def test_assessing_changes_nothing_the_loop_uses():
     assert plain.rng.bit_generator.state == judged.rng.bit_generator.state
     for a, b in zip(plain.translator.parameters(), judged.translator.parameters(), strict=True):
         assert np.array_equal(a.detach().numpy(), b.detach().numpy())
-
-
-def test_members_drive_pi_alike_where_evaluation_says_their_actions_agree():
-    """Continuous actions count as the same within ``tolerance`` (as the agreement does), so two
-    torques 0.01 apart on either side of a multiple of it are not two actions; indices must be equal."""
-    continuous, discrete = SimpleNamespace(n_actions=0), SimpleNamespace(n_actions=3)
-    confidence = Confidence(0.0, [], ("theta",), 0.2)
-    a, b = np.array([[0.295], [1.0], [-2.0]]), np.array([[0.305], [1.25], [-2.0]])
-    assert confidence.same_actions(continuous, a, b).tolist() == [True, False, True]
-    indices = np.array([[1], [2]]), np.array([[1], [0]])
-    assert confidence.same_actions(discrete, *indices).tolist() == [True, False]
 
 
 def test_a_twin_of_the_acting_member_is_no_rival_however_it_drives_pi():

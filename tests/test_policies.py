@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from gsrl.errors import ConfigError
-from gsrl.policies import MountainCarHeuristic, SB3Policy, policy_actions, sb3_algorithm
+from gsrl.policies import MountainCarHeuristic, SB3Policy, policy_actions, same_actions, sb3_algorithm
 
 ENV = "MountainCar-v0"
 
@@ -191,3 +191,11 @@ def test_statistics_that_normalise_only_rewards_leave_the_observations_alone(zip
     policy = SB3Policy(zips / "ppo.zip", "PPO", env_id=ENV, vecnormalize=vecnormalize / "rewards_only.pkl")
     obs = torch.tensor([[-1.1, 0.06], [0.5, -0.06]])
     assert torch.equal(policy.normalize(obs), obs)
+
+
+def test_actions_are_alike_where_evaluation_says_they_agree():
+    """Continuous actions count as the same within ``tolerance`` (as the agreement does), so two
+    torques 0.01 apart on either side of a multiple of it are not two actions; indices must be equal."""
+    a, b = np.array([[0.295], [1.0], [-2.0]]), np.array([[0.305], [1.25], [-2.0]])
+    assert same_actions(a, b, discrete=False, tolerance=0.2).tolist() == [True, False, True]
+    assert same_actions(np.array([[1], [2]]), np.array([[1], [0]]), True, 0.2).tolist() == [True, False]
