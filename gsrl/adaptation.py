@@ -341,10 +341,9 @@ class GSRLRun(TranslatorRun):
             self.spec.termination_box,
         )
         discrete = bool(self.policy.n_actions)
-        floor = forward_model_floor(
+        floors = forward_model_floor(
             self.forward_model, validation, cfg.lookahead, half_range, discrete, tolerance
         )
-        self.confidence = Confidence(floor, identified["identifiability/at_risk_channels"], names, tolerance)
         phase = flow_shifts(
             self.forward_model,
             self.policy,
@@ -352,9 +351,13 @@ class GSRLRun(TranslatorRun):
             cfg.lookahead,
             half_range,
             tolerance,
-            fit_allowance(floor),
+            (fit_allowance(floors[0]), fit_allowance(floors[1])),
             cfg.eval.agreement_threshold,
         )
+        read_switched = phase["identifiability/hidden_flow_shift"] > 0  # the typical pair is blind to a shift
+        floor = floors[read_switched]
+        at_risk = identified["identifiability/at_risk_channels"]
+        self.confidence = Confidence(floor, at_risk, names, tolerance, read_switched)
         return {
             **forward_model_errors(self.forward_model, validation, cfg.lookahead, half_range),
             **identified,

@@ -6,9 +6,10 @@ before the change — at every evaluation:
 - **fit**: the acting member's consistency residual on probe pairs of the buffer, scale-free (each
   pair's RMS of μ(o⁺_{s+k+1}) − f^{k+1}(μ(o⁺_s)) over the spread of μ's translations, so shrinking
   μ cannot win it; the median pair's, so the few pairs whose future a tiny start error changes — a
-  wall, a clip — cannot set it; or the median of the pairs whose window's actions changed, where
-  larger, since only they see μ moved along the flow), against f's own residual on held-out old
-  data in the same units (``floor``): a right μ is as consistent as f allows, no more;
+  wall, a clip — cannot set it; where a shift along the flow hides from that pair, as on
+  MountainCar, also the median of the pairs whose window's actions changed, which alone see it),
+  against f's own residual on held-out old data in the same units (``floor``): a right μ is as
+  consistent as f allows, no more;
 - **margin**: the best residual among the *distinct* members (those that drive π to other actions on
   the probe states, not merely other weights, and are not the acting one's twins) over the acting
   one's: no rival explains the data almost as well;
@@ -77,11 +78,12 @@ def typical(errors: torch.Tensor) -> torch.Tensor:
 
 
 def fit_residual(errors: torch.Tensor, switched: np.ndarray) -> torch.Tensor:
-    """The residual the fit term reads from sample errors (..., N): the typical sample's, or the
-    typical *switched* sample's (its window's actions changed before its future step) where that is
-    larger. Only switched samples see a translation moved along the flow of the window's action:
-    elsewhere the flow commutes with itself, and on MountainCar the truth shifted three steps looks
-    as consistent as the truth (benchmarks/README.md, session 38)."""
+    """The residual the fit term reads from sample errors (..., N) where the dynamics barely pin the
+    phase (:attr:`Confidence.read_switched`): the typical sample's, or the typical *switched*
+    sample's (its window's actions changed before its future step) where that is larger. Only
+    switched samples see a translation moved along the flow of the window's action: elsewhere the
+    flow commutes with itself, and on MountainCar the truth shifted three steps looks as consistent
+    as the truth (benchmarks/README.md, session 38)."""
     whole = typical(errors)
     if not switched.any():
         return whole
@@ -127,24 +129,27 @@ def forward_model_floor(
     half_range: np.ndarray,
     discrete: bool,
     tolerance: float,
-) -> float:
-    """f's own scale-free λ-step residual (:func:`fit_residual`) from true old starts on held-out old
-    data: how consistent a perfect translator can look through this f (≈ 0 for the true dynamics)."""
+) -> tuple[float, float]:
+    """f's own scale-free λ-step residual from true old starts on held-out old data, the typical
+    pair's and :func:`fit_residual`'s: how consistent a perfect translator can look through this f
+    (≈ 0 for the true dynamics), by either reading of the fit."""
     start, actions, future = lookahead_windows(data, lookahead)
     scale = torch.as_tensor(half_range, dtype=torch.float32)
     pred = rollout(f, torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(actions)) / scale
     truth = torch.as_tensor(future, dtype=torch.float32) / scale
-    return float(window_fit_residual(pred, truth, actions, discrete, tolerance))
+    return window_residuals(pred, truth, actions, discrete, tolerance)
 
 
-def window_fit_residual(
+def window_residuals(
     pred: torch.Tensor, truth: torch.Tensor, actions: np.ndarray, discrete: bool, tolerance: float
-) -> torch.Tensor:
-    """:func:`fit_residual` of λ-step predictions against their truths (N, λ, d), every step of every
-    window one sample, its actions (N, λ[, A]) telling the switched ones."""
+) -> tuple[float, float]:
+    """The typical sample's residual and :func:`fit_residual` of λ-step predictions against their
+    truths (N, λ, d), every step of every window one sample, its actions (N, λ[, A]) telling the
+    switched ones."""
     d = truth.shape[-1]
     errors = sample_errors((pred - truth).reshape(-1, d), truth.reshape(-1, d))
-    return fit_residual(errors, action_changed(actions, discrete, tolerance).reshape(-1))
+    switched = action_changed(actions, discrete, tolerance).reshape(-1)
+    return float(typical(errors)), float(fit_residual(errors, switched))
 
 
 def fit_allowance(floor: float, fit_floor: float = FIT_FLOOR, slack: float = FIT_SLACK) -> float:
@@ -176,6 +181,9 @@ class Confidence:
     at_risk_channels: list[str]
     names: tuple[str, ...]
     tolerance: float  # continuous actions count as the same within this (eval.action_tolerance)
+    read_switched: bool = (
+        False  # the fit reads the switched pairs too (a flow shift hides from the typical pair)
+    )
     previous: np.ndarray | None = None  # the acting translation of the stability probe, last evaluation
     stability_probe: np.ndarray | None = None  # o⁺ of the first probe's starts, fixed for the run
     declared_at: int | None = None
@@ -190,7 +198,9 @@ class Confidence:
         errors, switched, actions, translations = probe
         residuals = typical(errors).numpy()  # (P,): each member's typical pair, for the margin
         acting = agent.selected
-        fit = float(fit_residual(errors[acting], switched))
+        fit = (
+            float(fit_residual(errors[acting], switched)) if self.read_switched else float(residuals[acting])
+        )
         discrete = bool(agent.policy.n_actions)  # π's actions alike as evaluation counts them:
         agree = same_actions(actions, actions[acting], discrete, self.tolerance).mean(
             1

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsrl.confidence import window_fit_residual
+from gsrl.confidence import window_residuals
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
 from gsrl.policies import Policy, same_actions
 
@@ -181,47 +181,50 @@ def flow_shifts(
     lookahead: int,
     half_range: np.ndarray,
     tolerance: float,
-    allowance: float,
+    allowances: tuple[float, float],
     agreement: float,
 ) -> dict[str, Any]:
     """Summary entries: per shift τ, how consistent the truth moved τ steps along f's flow looks on
-    old windows (the declaration's statistic, the most consistent constant action) and on what
-    fraction of old states it changes π's actions; the longest shift the declaration's
-    ``allowance`` admits (0: none), with a warning where π cares about it more than the recovery
-    criterion's ``agreement`` allows."""
+    old windows (the most consistent constant action), by the typical pair and with the switched
+    pairs (gsrl.confidence.fit_residual), and on what fraction of old states it changes π's actions;
+    the longest shift the typical pair admits within its ``allowances[0]`` (0: none; else the fit
+    reads the switched pairs too), and a warning where even they admit one (``allowances[1]``) that
+    changes π more than the recovery criterion's ``agreement`` allows."""
     windows, acts, future = lookahead_windows(data, lookahead)
     start, actions = torch.as_tensor(windows, dtype=torch.float32), torch.as_tensor(acts)
     future = torch.as_tensor(future, dtype=torch.float32)
-    obs, scale = (
-        torch.as_tensor(data.obs, dtype=torch.float32),
-        torch.as_tensor(half_range, dtype=torch.float32),
-    )
-    d, truth_actions = start.shape[1], policy.act(obs).numpy().reshape(len(obs), -1)
-    residuals, changes = [], []
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    scale = torch.as_tensor(half_range, dtype=torch.float32)
+    d, discrete = start.shape[1], bool(policy.n_actions)
+    truth_actions = policy.act(obs).numpy().reshape(len(obs), -1)
+    shifts = []  # per τ: (typical, with switched, changes) of the action the typical pair sees least
     for steps in range(1, FLOW_STEPS + 1):
-        best = (np.inf, 0.0)
+        best = (np.inf, np.inf, 0.0)
         for action in constant_actions(policy, data):
             moved_future = flow_shift(f, future.reshape(-1, d), action, steps).reshape(future.shape) / scale
             pred = rollout(f, flow_shift(f, start, action, steps), actions) / scale
-            residual = float(window_fit_residual(pred, moved_future, acts, bool(policy.n_actions), tolerance))
+            residuals = window_residuals(pred, moved_future, acts, discrete, tolerance)
             moved = policy.act(flow_shift(f, obs, action, steps)).numpy().reshape(len(obs), -1)
-            same = same_actions(moved, truth_actions, bool(policy.n_actions), tolerance)
-            best = min(best, (residual, float(1 - same.mean())))
-        residuals.append(best[0])
-        changes.append(best[1])
-    hidden = max((k + 1 for k, r in enumerate(residuals) if r <= allowance), default=0)
-    if hidden and changes[hidden - 1] > 1 - agreement:
+            changes = float(1 - same_actions(moved, truth_actions, discrete, tolerance).mean())
+            best = min(best, (*residuals, changes))
+        shifts.append(best)
+    typical, switched, changes = (list(column) for column in zip(*shifts, strict=True))
+    hidden = max((k + 1 for k, r in enumerate(typical) if r <= allowances[0]), default=0)
+    still = max((k + 1 for k, r in enumerate(switched) if r <= allowances[1]), default=0) if hidden else 0
+    if still and changes[still - 1] > 1 - agreement:
         log.warning(
             "identifiability: the truth moved %d steps along f's flow fits old data within the declaration's "
-            "allowance (residual %.4f <= %.4f) yet changes π's actions on %.0f%% of old states: the dynamics "
-            "barely pin the phase, so neither the loop nor the declaration can rule such a shift out",
-            hidden,
-            residuals[hidden - 1],
-            allowance,
-            100 * changes[hidden - 1],
+            "allowance even on the pairs whose actions changed (residual %.4f <= %.4f), yet changes π's "
+            "actions on %.0f%% of old states: the dynamics barely pin the phase, so neither the loop nor "
+            "the declaration can rule such a shift out",
+            still,
+            switched[still - 1],
+            allowances[1],
+            100 * changes[still - 1],
         )
     return {
-        "identifiability/flow_shift_residual": residuals,
+        "identifiability/flow_shift_residual": typical,
+        "identifiability/flow_shift_switched_residual": switched,
         "identifiability/flow_shift_changes": changes,
         "identifiability/hidden_flow_shift": hidden,
     }

@@ -88,24 +88,29 @@ def test_acrobots_ten_step_targets_are_flagged_unstable_and_one_step_targets_are
     assert not valley["identifiability/unstable_rollout"]
 
 
-def shifts(env_id: str, allowance: float, agreement: float = 0.95) -> dict:
+def shifts(env_id: str, allowances: tuple[float, float], agreement: float = 0.95) -> dict:
     spec = env_spec(env_id)
     data = collect_transitions(env_id, heuristic(env_id), 1500, 0.3, 1, True)
     half_range = (spec.obs_high - spec.obs_low) / 2
-    return flow_shifts(ORACLES[env_id](), heuristic(env_id), data, 10, half_range, 0.2, allowance, agreement)
+    return flow_shifts(ORACLES[env_id](), heuristic(env_id), data, 10, half_range, 0.2, allowances, agreement)
 
 
 def test_mountaincars_weak_push_leaves_the_phase_along_its_flow_barely_pinned(caplog):
-    """MountainCar's truth moved along the flow stays nearly consistent (the push is weak beside
-    gravity), more so the shorter the shift; Pendulum's torque pins the phase. Where a shift the
-    allowance admits changes π's actions beyond the criterion's bar, the log says so."""
-    car, pendulum = shifts("MountainCar-v0", 0.01), shifts("Pendulum-v1", 0.01)
-    residuals = car["identifiability/flow_shift_residual"]
-    assert len(residuals) == FLOW_STEPS and residuals == sorted(residuals)
-    assert residuals[0] < 0.01 < residuals[-1] and car["identifiability/hidden_flow_shift"] >= 1
-    assert pendulum["identifiability/flow_shift_residual"][0] > 5 * residuals[0]
+    """MountainCar's truth moved one step along the flow fits the typical pair within the allowance
+    (the push is weak beside gravity), less so the longer the shift, and the pairs whose actions
+    changed see it more; Pendulum's torque pins the phase. Where even those pairs admit a shift that
+    changes π's actions beyond the criterion's bar, the log says so."""
+    car, pendulum = shifts("MountainCar-v0", (0.005, 0.005)), shifts("Pendulum-v1", (0.005, 0.005))
+    typical, switched = (
+        car["identifiability/flow_shift_residual"],
+        car["identifiability/flow_shift_switched_residual"],
+    )
+    assert len(typical) == FLOW_STEPS and typical == sorted(typical)
+    assert typical[0] < 0.005 < typical[-1] and car["identifiability/hidden_flow_shift"] >= 1
+    assert all(w > t for w, t in zip(switched, typical, strict=True))
+    assert pendulum["identifiability/flow_shift_residual"][0] > 5 * typical[0]
     assert pendulum["identifiability/hidden_flow_shift"] == 0
     assert "barely pin the phase" not in caplog.text
     with caplog.at_level(logging.WARNING, logger="gsrl.identifiability"):
-        strict = shifts("MountainCar-v0", 0.01, agreement=0.999)
+        strict = shifts("MountainCar-v0", (0.005, 0.05), agreement=0.999)
     assert "barely pin the phase" in caplog.text and strict["identifiability/flow_shift_changes"][0] > 0.001
