@@ -181,9 +181,8 @@ class Confidence:
     at_risk_channels: list[str]
     names: tuple[str, ...]
     tolerance: float  # continuous actions count as the same within this (eval.action_tolerance)
-    read_switched: bool = (
-        False  # the fit reads the switched pairs too (a flow shift hides from the typical pair)
-    )
+    # the fit reads the switched pairs too: a flow shift hides from the typical pair (identifiability)
+    read_switched: bool = False
     previous: np.ndarray | None = None  # the acting translation of the stability probe, last evaluation
     stability_probe: np.ndarray | None = None  # o⁺ of the first probe's starts, fixed for the run
     declared_at: int | None = None
@@ -198,13 +197,10 @@ class Confidence:
         errors, switched, actions, translations = probe
         residuals = typical(errors).numpy()  # (P,): each member's typical pair, for the margin
         acting = agent.selected
-        fit = (
-            float(fit_residual(errors[acting], switched)) if self.read_switched else float(residuals[acting])
-        )
-        discrete = bool(agent.policy.n_actions)  # π's actions alike as evaluation counts them:
-        agree = same_actions(actions, actions[acting], discrete, self.tolerance).mean(
-            1
-        )  # (P,) vs the acting one
+        fit = float(fit_residual(errors[acting], switched) if self.read_switched else residuals[acting])
+        # (P,): where π's actions through each member match those through the acting one, as evaluation counts
+        discrete = bool(agent.policy.n_actions)
+        agree = same_actions(actions, actions[acting], discrete, self.tolerance).mean(1)
         gaps = (translations - translations[acting]).pow(2).mean(1).numpy()  # (P, d) mean square, half-ranges
         rival = best_rival(residuals, agree, np.sqrt(gaps.mean(-1)))
         margin = float(residuals[rival] / max(residuals[acting], 1e-12)) if rival is not None else np.inf

@@ -17,12 +17,12 @@ because its residual error, magnified, drives the fit (benchmarks/README.md, "Ac
 
 A fourth says whether they pin down the *phase*: the truth moved τ steps along f's flow (one
 constant action) is another translator, exactly consistent on every window that kept that action
-(the flow commutes with itself), so only windows whose actions changed can expose it (the fit reads
-them: gsrl.confidence.fit_residual). On MountainCar, whose push is weak beside gravity, a one-step
-shift still fits within the declaration's allowance (the DQN π's old data: 0.0046 against 0.005
-with the oracle) and changes π's actions on 4 % of old states; two steps do not (0.009). Where a
-shift the allowance admits changes π more than the recovery criterion allows, the log says so
-(benchmarks/README.md, session 38).
+(the flow commutes with itself), so only windows whose actions changed can expose it (where one
+hides from the typical pair, the fit reads them too: gsrl.confidence.fit_residual). On MountainCar,
+whose push is weak beside gravity, a one-step shift still fits within the declaration's allowance
+(the DQN π's old data: 0.0046 against 0.005 with the oracle) and changes π's actions on 4 % of old
+states; two steps do not (0.009). Where a shift the allowance admits changes π more than the
+recovery criterion allows, the log says so (benchmarks/README.md, session 38).
 """
 
 from __future__ import annotations
