@@ -14,7 +14,7 @@ import torch
 
 from gsrl.envs import make_env
 from gsrl.perturbations import ObsFn
-from gsrl.policies import Policy, close_actions, env_action, policy_actions
+from gsrl.policies import Policy, close_actions, env_action, policy_actions, same_actions
 from gsrl.specs import EnvSpec
 
 ActFn = Callable[[np.ndarray], np.ndarray]  # observations (N, d) -> actions (N,)
@@ -169,10 +169,8 @@ class Evaluator:
     def matches(self, actions: np.ndarray) -> np.ndarray:
         """Per grid state, whether ``actions`` match π(g(s)): equal indices, or continuous actions
         within ``action_tolerance`` in every entry."""
-        if self.policy.n_actions:
-            return actions == self.grid_actions
         a, b = actions.reshape(len(actions), -1), self.grid_actions.reshape(len(actions), -1)
-        return close_actions(a, b, self.action_tolerance)
+        return same_actions(a, b, bool(self.policy.n_actions), self.action_tolerance)
 
     def balanced_agreement(self, actions: np.ndarray) -> float:
         """Agreement averaged over π's own actions on the grid (each action's states weigh alike), so

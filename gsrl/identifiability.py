@@ -81,17 +81,13 @@ def policy_sensitivity(
 ) -> np.ndarray:
     """Per old channel i, the fraction of old observations whose action π changes when channel i moves
     by the probing shift (continuous actions: by more than ``tolerance`` in an entry)."""
-    actions = policy.act(obs)
+    actions = policy.act(obs).numpy().reshape(len(obs), -1)
     changed = []
     for i in range(obs.shape[1]):
         shift = torch.zeros_like(half_range)
         shift[i] = SHIFT * half_range[i]
-        moved = policy.act(obs + shift)
-        if policy.n_actions:
-            differs = moved != actions
-        else:
-            differs = (moved - actions).abs().reshape(len(obs), -1).amax(1) >= tolerance
-        changed.append(float(differs.float().mean()))
+        moved = policy.act(obs + shift).numpy().reshape(len(obs), -1)
+        changed.append(float(1 - same_actions(moved, actions, bool(policy.n_actions), tolerance).mean()))
     return np.array(changed)
 
 
