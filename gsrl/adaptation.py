@@ -72,10 +72,12 @@ class GSRL:
         steps: int,
         seed: int,
         termination_box: torch.Tensor | None = None,
+        action_tolerance: float = 0.0,
     ):
         """``settings`` with every ``auto`` resolved (:func:`gsrl.settings.resolve_auto`); ``steps``,
         the run's budget, is what the learning rate decays over; ``termination_box``, the env's
-        termination rule in normalised old units (2, d), if it has one (gsrl.consistency)."""
+        termination rule in normalised old units (2, d), if it has one (gsrl.consistency);
+        ``action_tolerance``, within which continuous actions count as one (eval.action_tolerance)."""
         self.policy, self.forward_model, self.translator, self.s = policy, forward_model, translator, settings
         self.loss = LossSettings(
             settings.huber_delta,
@@ -105,6 +107,7 @@ class GSRL:
             translator.members,
             self.target_mu is not None,
             *action_layout(env.action_space),
+            action_tolerance,
         )
         self.collector = WindowCollector(env, lookahead, seed)
         self.patterns = sign_patterns(translator.centre.shape[0])
@@ -188,9 +191,10 @@ class GSRL:
             self.update()
 
     def sample(self) -> Pairs:
-        """``batch_size`` target pairs, ``pairs_per_window`` from each sampled window."""
+        """``batch_size`` target pairs, ``pairs_per_window`` from each sampled window (``switched_share``
+        of the windows among those whose actions changed)."""
         buf = self.buffer
-        idx, k = buf.sample(self.rng, self.s.batch_size, self.s.pairs_per_window)
+        idx, k = buf.sample(self.rng, self.s.batch_size, self.s.pairs_per_window, self.s.switched_share)
         pair_idx, pair_k = idx.repeat(k.shape[1]), k.reshape(-1)  # one row per (window, k) pair
         stored = None if buf.targets is None else buf.targets[pair_idx, :, pair_k]
         terminal = buf.terminated[pair_idx] & (pair_k == buf.length[pair_idx] - 1)
@@ -313,6 +317,7 @@ class GSRLRun(TranslatorRun):
             cfg.steps,
             cfg.seed,
             termination_box(spec, self.translator),
+            cfg.eval.action_tolerance,
         )
 
     def diagnostics(self) -> dict[str, Any]:

@@ -35,7 +35,7 @@ import torch
 
 from gsrl.consistency import gather_targets, window_rollouts
 from gsrl.dynamics import ForwardModel, Transitions, lookahead_windows, rollout
-from gsrl.policies import same_actions
+from gsrl.policies import action_changed, same_actions
 
 PROBE_WINDOWS = 256  # windows of the buffer the signals are measured on (a fixed-seed draw)
 PROBE_SEED = 0x1AB
@@ -88,13 +88,6 @@ def fit_residual(errors: torch.Tensor, switched: np.ndarray) -> torch.Tensor:
     if not switched.any():
         return whole
     return torch.maximum(whole, typical(errors[..., torch.from_numpy(switched)]))
-
-
-def action_changed(actions: np.ndarray, discrete: bool, tolerance: float) -> np.ndarray:
-    """Per window (W, λ[, A]) and step j, whether one of its actions 0 … j differs from its first
-    (W, λ): the samples whose future saw a change of action (continuous: beyond ``tolerance``)."""
-    a = actions.reshape(*actions.shape[:2], -1)
-    return np.logical_or.accumulate(~same_actions(a, a[:, :1], discrete, tolerance), axis=1)
 
 
 def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.ndarray, np.ndarray]:

@@ -223,6 +223,13 @@ def same_actions(a: np.ndarray, b: np.ndarray, discrete: bool, tolerance: float)
     return (a == b).all(-1) if discrete else close_actions(a, b, tolerance)
 
 
+def action_changed(actions: np.ndarray, discrete: bool, tolerance: float) -> np.ndarray:
+    """Per window (W, λ[, A]) and step j, whether one of its actions 0 … j differs from its first
+    (W, λ): the samples whose future saw a change of action (continuous: beyond ``tolerance``)."""
+    a = actions.reshape(*actions.shape[:2], -1)
+    return np.logical_or.accumulate(~same_actions(a, a[:, :1], discrete, tolerance), axis=1)
+
+
 def epsilon_greedy(
     space: gym.spaces.Space,
     rng: np.random.Generator,

@@ -44,6 +44,10 @@ class AdaptationSettings:
     # fit unfinished at one or two (benchmarks/README.md); robust.yaml takes the env's value
     gradient_steps: int = 4
     pairs_per_window: int = 4  # target pairs drawn from each sampled window (they share one rollout)
+    # the share of sampled windows drawn among those whose actions changed, each pair at or after the
+    # change: a translation moved along the flow of one action fits every window that kept it, so
+    # only these pin the phase (MountainCar's pushes are bang-bang); robust.yaml takes the env's value
+    switched_share: float = 0.9
     epsilon: float = 0.02  # ε-greedy exploration of the acting policy π∘μ
     targets: Targets = Targets.attached
     target_update_every: int = 500  # targets=stored: env steps between hard copies of μ into μ̄
@@ -98,7 +102,8 @@ def check(s: AdaptationSettings) -> None:
     _require(s.target_update_every >= 1, "target_update_every", s.target_update_every, "must be >= 1")
     _require(s.lr > 0 and math.isfinite(s.lr), "lr", s.lr, "must be a finite number > 0")
     _require(s.lr_final is None or s.lr_final > 0, "lr_final", s.lr_final, "must be null or a number > 0")
-    _require(0 <= s.epsilon <= 1, "epsilon", s.epsilon, "must be in [0, 1]")
+    for key in ("epsilon", "switched_share"):
+        _require(0 <= getattr(s, key) <= 1, key, getattr(s, key), "must be in [0, 1]")
     _require(0 < s.selection_ema <= 1, "selection_ema", s.selection_ema, "must be in (0, 1]")
     _require(0 <= s.selection_margin < 1, "selection_margin", s.selection_margin, "must be in [0, 1)")
     _require(s.huber_delta > 0, "huber_delta", s.huber_delta, "must be > 0")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from gsrl.policies import action_layout
+from gsrl.policies import action_changed, action_layout
 
 
 @dataclass
@@ -39,13 +39,18 @@ class WindowBuffer:
         store_targets: bool,
         action_shape: tuple[int, ...] = (),
         action_dtype: type = np.int64,
+        action_tolerance: float = 0.0,
     ):
+        """``action_tolerance``: continuous actions closer than this count as one (eval.action_tolerance)."""
         self.capacity, self.size, self.pos = capacity, 0, 0
+        self.discrete = np.issubdtype(action_dtype, np.integer)
+        self.action_tolerance = action_tolerance
         self.start = np.zeros((capacity, new_dim), np.float32)
         self.actions = np.zeros((capacity, lookahead, *action_shape), action_dtype)
         self.future = np.zeros((capacity, lookahead, new_dim), np.float32)
         self.length = np.zeros(capacity, np.int64)  # real steps in the window (1..λ)
         self.terminated = np.zeros(capacity, bool)  # its last real step terminated the episode
+        self.switch = np.zeros(capacity, np.int64)  # first step whose action differs from a_s (none: length)
         self.targets = (
             np.zeros((capacity, members, lookahead, old_dim), np.float32) if store_targets else None
         )
@@ -55,19 +60,36 @@ class WindowBuffer:
         idx = (self.pos + np.arange(len(windows.start))) % self.capacity
         self.start[idx], self.actions[idx], self.future[idx] = windows.start, windows.actions, windows.future
         self.length[idx], self.terminated[idx] = windows.length, windows.terminated
+        self.switch[idx] = first_switch(windows, self.discrete, self.action_tolerance)
         if self.targets is not None:
             self.targets[idx] = targets
         self.pos = int((self.pos + len(windows.start)) % self.capacity)
         self.size = min(self.size + len(windows.start), self.capacity)
 
     def sample(
-        self, rng: np.random.Generator, batch: int, per_window: int = 1
+        self, rng: np.random.Generator, batch: int, per_window: int = 1, switched_share: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Windows (W,) and k (W, m) inside each, uniform (the paper's replay of target pairs): m pairs
-        from each of ⌈batch / m⌉ windows, whose targets share one rollout."""
+        """Windows (W,) and k (W, m) inside each: m pairs from each of ⌈batch / m⌉ windows, whose
+        targets share one rollout. Uniform (the paper's replay of target pairs), except that the first
+        ``switched_share`` of the windows are drawn again among the switched ones, with every k at or
+        after the switch: the pairs whose actions changed before their target."""
         idx = rng.integers(0, self.size, -(-batch // per_window))
         k = (rng.random((len(idx), per_window)) * self.length[idx, None]).astype(np.int64)
+        n = round(switched_share * len(idx))
+        switched = np.flatnonzero(self.switch[: self.size] < self.length[: self.size]) if n else []
+        if len(switched):
+            idx[:n] = switched[rng.integers(0, len(switched), n)]
+            first, length = self.switch[idx[:n], None], self.length[idx[:n], None]
+            k[:n] = first + (rng.random((n, per_window)) * (length - first)).astype(np.int64)
         return idx, k
+
+
+def first_switch(windows: Windows, discrete: bool, tolerance: float) -> np.ndarray:
+    """Each window's first step j whose action differs from its first (its length where none does):
+    a target at or after it is one the flow of a single action cannot explain (gsrl.identifiability)."""
+    real = np.arange(windows.actions.shape[1]) < windows.length[:, None]
+    changed = action_changed(windows.actions, discrete, tolerance) & real
+    return np.where(changed.any(1), changed.argmax(1), windows.length)
 
 
 class WindowCollector:

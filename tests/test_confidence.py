@@ -16,7 +16,6 @@ from gsrl.confidence import (
     FIT_MOST,
     FIT_SLACK,
     Confidence,
-    action_changed,
     best_rival,
     fit_allowance,
     fit_residual,
@@ -170,12 +169,7 @@ def test_the_fit_reads_the_pairs_whose_actions_changed_where_they_fit_worse():
     """A translation moved along the flow of the window's one action fits every pair whose actions
     stayed the same (the flow commutes with itself) and misses where they changed: the fit reads the
     larger of the typical pair and the typical switched pair; with no switch, the typical pair."""
-    actions = np.array([[1, 1, 1], [1, 0, 0], [2, 2, 2], [0, 0, 1]])
-    changed = action_changed(actions, discrete=True, tolerance=0.2)
-    assert changed.tolist() == [[False] * 3, [False, True, True], [False] * 3, [False, False, True]]
     errors = torch.tensor([0.001, 0.002, 0.001, 0.001, 0.001, 0.03, 0.04])
     switched = np.array([False, False, False, False, False, True, True])
     assert float(fit_residual(errors, switched)) == pytest.approx(0.04)
     assert float(fit_residual(errors, np.zeros(7, bool))) == pytest.approx(0.001)
-    torques = np.array([[[0.5], [0.6], [1.5]]])
-    assert action_changed(torques, discrete=False, tolerance=0.2).tolist() == [[False, False, True]]

@@ -136,6 +136,7 @@ ENV_CHOSEN = {
     "circle_outputs": True,
     "reflections": True,
     "max_grad_norm": 0.5,
+    "switched_share": 0.5,
 }
 
 

@@ -11,7 +11,14 @@ import pytest
 import torch
 
 from gsrl.errors import ConfigError
-from gsrl.policies import MountainCarHeuristic, SB3Policy, policy_actions, same_actions, sb3_algorithm
+from gsrl.policies import (
+    MountainCarHeuristic,
+    SB3Policy,
+    action_changed,
+    policy_actions,
+    same_actions,
+    sb3_algorithm,
+)
 
 ENV = "MountainCar-v0"
 
@@ -199,3 +206,13 @@ def test_actions_are_alike_where_evaluation_says_they_agree():
     a, b = np.array([[0.295], [1.0], [-2.0]]), np.array([[0.305], [1.25], [-2.0]])
     assert same_actions(a, b, discrete=False, tolerance=0.2).tolist() == [True, False, True]
     assert same_actions(np.array([[1], [2]]), np.array([[1], [0]]), True, 0.2).tolist() == [True, False]
+
+
+def test_a_windows_actions_changed_from_the_first_step_they_differ_from_its_first():
+    """Per step j, whether one of a window's actions 0 … j differs from its first: indices exactly,
+    torques beyond the tolerance (a change the flow of one action cannot explain)."""
+    actions = np.array([[1, 1, 1], [1, 0, 0], [2, 2, 2], [0, 0, 1]])
+    changed = action_changed(actions, discrete=True, tolerance=0.2)
+    assert changed.tolist() == [[False] * 3, [False, True, True], [False] * 3, [False, False, True]]
+    torques = np.array([[[0.5], [0.6], [1.5]]])
+    assert action_changed(torques, discrete=False, tolerance=0.2).tolist() == [[False, False, True]]

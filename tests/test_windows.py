@@ -136,3 +136,23 @@ def test_windows_know_which_steps_terminated_their_episode():
     outside = ((last < low) | (last > high)).any(1)
     np.testing.assert_array_equal(w.terminated, outside)
     assert 0 < w.terminated.sum() < (w.length < 4).sum()  # some episodes were cut by the limit instead
+
+
+def test_switched_share_draws_that_share_of_windows_among_those_whose_actions_changed():
+    """With ``switched_share`` q, the first q of the sampled windows saw their action change at or
+    before every one of their pairs' steps (the pairs that pin the phase along a flow); the rest stay
+    uniform, and at q = 0 the draws are the uniform ones exactly."""
+    agent = make_agent(lookahead=10, max_steps=60)
+    for _ in range(400):
+        agent.step()
+    buf = agent.buffer
+    a = buf.actions[: buf.size]
+    changed_by = np.logical_or.accumulate(a != a[:, :1], axis=1) & window_masks(buf)
+    idx, k = buf.sample(np.random.default_rng(1), 4000, per_window=4, switched_share=0.75)
+    n = 750
+    assert 0.05 < changed_by[window_masks(buf)].mean() < 0.5  # most pairs kept one action
+    assert changed_by[idx[:n, None], k[:n]].all() and (k[:n] < buf.length[idx[:n], None]).all()
+    rest = changed_by[idx[n:, None], k[n:]].mean()
+    assert rest < changed_by[window_masks(buf)].mean() + 0.05  # the rest as uniform as the buffer
+    uniform = buf.sample(np.random.default_rng(1), 4000, per_window=4)
+    np.testing.assert_array_equal(buf.sample(np.random.default_rng(1), 4000, 4, 0.0)[0], uniform[0])

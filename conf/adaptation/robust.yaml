@@ -11,3 +11,4 @@ gradient_steps: ${env.gradient_steps}
 circle_outputs: ${env.circle_outputs}
 reflections: ${env.reflections}
 max_grad_norm: ${env.max_grad_norm}
+switched_share: ${env.switched_share}

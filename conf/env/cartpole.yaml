@@ -11,6 +11,7 @@ gradient_steps: 1          # adaptation.gradient_steps here (not measured at 2)
 circle_outputs: false      # adaptation.circle_outputs here: no angles (θ itself is a channel)
 reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
 max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
+switched_share: 0.0        # adaptation.switched_share here: uniform windows (no flow shift hides: identifiability/hidden_flow_shift 0; not measured)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
   timesteps: 50000
   hyperparams:

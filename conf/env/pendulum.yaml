@@ -18,6 +18,7 @@ gradient_steps: 2          # adaptation.gradient_steps here: at 1 the held-out m
 circle_outputs: false      # adaptation.circle_outputs here: off, as measured (10/10 without); not measured with the oracle
 reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
 max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
+switched_share: 0.0        # adaptation.switched_share here: uniform windows (torques change at most steps; no flow shift hides; not measured)
 sac:                       # policy=sac: rl-baselines3-zoo's sac.yml, Pendulum-v1
   timesteps: 20000
   hyperparams:
