@@ -169,8 +169,8 @@ def test_written_out_gradient_equals_autograd_where_the_spread_floor_binds():
 def test_a_batch_at_one_state_pulls_no_harder_than_an_ordinary_one():
     """Divided by a batch's own spread, a batch whose pairs all sit at one state (a balanced pendulum)
     pulls μ tens of times harder than an ordinary batch; floored at a share of the spread over the
-    buffer (``measure_spread``) it pulls about as hard."""
-    agent = filled(scale_free_loss=True)
+    buffer (``measure_spread``) it pulls about as hard (uniform draws: the first pair an ordinary one)."""
+    agent = filled(scale_free_loss=True, switched_share=0.0)
     agent.measure_spread()
     floor = agent.least_var
     pairs = agent.sample()

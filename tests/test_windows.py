@@ -156,3 +156,14 @@ def test_switched_share_draws_that_share_of_windows_among_those_whose_actions_ch
     assert rest < changed_by[window_masks(buf)].mean() + 0.05  # the rest as uniform as the buffer
     uniform = buf.sample(np.random.default_rng(1), 4000, per_window=4)
     np.testing.assert_array_equal(buf.sample(np.random.default_rng(1), 4000, 4, 0.0)[0], uniform[0])
+
+
+def test_one_step_windows_have_no_switch_and_stay_uniform():
+    """At λ = 1 no window's actions can change: every draw is the uniform one."""
+    agent = make_agent(lookahead=1, max_steps=30)
+    for _ in range(100):
+        agent.step()
+    buf = agent.buffer
+    draws = [buf.sample(np.random.default_rng(2), 64, 4, share) for share in (0.0, 0.9)]
+    np.testing.assert_array_equal(draws[0][0], draws[1][0])
+    np.testing.assert_array_equal(draws[0][1], draws[1][1])
