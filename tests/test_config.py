@@ -245,6 +245,7 @@ def test_cache_dir_defaults_to_env_variable(compose_cfg, monkeypatch, tmp_path):
         ("adaptation.population=0", "adaptation.population"),
         ("adaptation.lr=0", "adaptation.lr"),
         ("adaptation.epsilon=1.5", "adaptation.epsilon"),
+        ("adaptation.switched_share=1.5", "adaptation.switched_share"),
         ("adaptation.pairs_per_window=0", "adaptation.pairs_per_window"),
         ("adaptation.target_update_every=0", "adaptation.target_update_every"),
         ("adaptation.selection_ema=0", "adaptation.selection_ema"),

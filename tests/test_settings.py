@@ -69,6 +69,7 @@ def test_forward_model_dtype_auto_follows_the_cpu(compose_cfg, monkeypatch, dtyp
         ("train_freq", 0),
         ("lr", -1.0),
         ("epsilon", 2.0),
+        ("switched_share", -0.1),
         ("scale_free_loss", "maybe"),
         ("acting_average", 1.5),
         ("acting_average", "often"),
