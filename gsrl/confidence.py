@@ -248,9 +248,9 @@ class Confidence:
         x0 = tr(torch.from_numpy(buf.start[idx]))  # (P, W, d) old units
         y = tr.encode(torch.from_numpy(buf.future[idx, k[:, 0]]))  # (P, W, d) normalised
         errors = probe_residuals(agent, x0, y, idx, k, sample_errors)
-        changed = action_changed(buf.actions[idx], bool(agent.policy.n_actions), self.tolerance)
+        switched = buf.switch[idx] <= k[:, 0]  # the buffer's record of each window's first change of action
         actions = np.stack([agent.policy.act(x0[m]).numpy().reshape(len(idx), -1) for m in range(tr.members)])
-        return errors, changed[np.arange(len(idx)), k[:, 0]], actions, tr.to_normalised(x0)
+        return errors, switched, actions, tr.to_normalised(x0)
 
     def describe_alarm(
         self, acting: int, rival: int | None, agree: np.ndarray, gaps: np.ndarray

@@ -9,6 +9,7 @@ from test_adaptation import ENV, PERTURBATIONS, SPEC, make_agent
 
 from gsrl.dynamics import MountainCarOracle, rollout
 from gsrl.envs import make_env
+from gsrl.policies import action_changed
 from gsrl.specs import env_spec
 from gsrl.windows import WindowCollector
 
@@ -167,3 +168,16 @@ def test_one_step_windows_have_no_switch_and_stay_uniform():
     draws = [buf.sample(np.random.default_rng(2), 64, 4, share) for share in (0.0, 0.9)]
     np.testing.assert_array_equal(draws[0][0], draws[1][0])
     np.testing.assert_array_equal(draws[0][1], draws[1][1])
+
+
+def test_a_windows_switch_marks_the_steps_by_which_its_actions_changed():
+    """``switch[w] <= k`` is whether window w's actions changed by its step k, at every real step: the
+    record the label-free probe reads instead of the actions."""
+    agent = make_agent(lookahead=10, max_steps=60)
+    for _ in range(400):
+        agent.step()
+    buf, real = agent.buffer, window_masks(agent.buffer)
+    changed = action_changed(buf.actions[: buf.size], discrete=True, tolerance=0.0)
+    by_switch = buf.switch[: buf.size, None] <= np.arange(buf.actions.shape[1])
+    assert 0 < changed[real].mean() < 1
+    np.testing.assert_array_equal(by_switch[real], changed[real])
