@@ -36,7 +36,9 @@ class AdaptationSettings:
     hidden: int = 128  # tanh units of μ and μ⁻¹ (the paper's)
     lr: float = 0.003
     lr_final: float | None = 0.0001  # lr decays linearly to this over the run's steps (null: constant)
-    batch_size: int = 64  # target pairs per update
+    # target pairs per update; robust.yaml takes the env's value: MountainCar's 256 keeps 32 uniform
+    # windows beside its 32 switched ones (below), the others 64 (benchmarks/README.md, session 42)
+    batch_size: int = 256
     buffer_size: int = 10_000  # windows kept
     learning_starts: int = 200  # windows stored before the first update
     train_freq: int = 1  # env steps between flushes + updates (windows are batched per flush)
@@ -47,7 +49,7 @@ class AdaptationSettings:
     # the share of sampled windows drawn among those whose actions changed, each pair at or after the
     # change: a translation moved along the flow of one action fits every window that kept it, so
     # only these pin the phase (MountainCar's pushes are bang-bang); robust.yaml takes the env's value
-    switched_share: float = 0.9
+    switched_share: float = 0.5
     epsilon: float = 0.02  # ε-greedy exploration of the acting policy π∘μ
     targets: Targets = Targets.attached
     target_update_every: int = 500  # targets=stored: env steps between hard copies of μ into μ̄

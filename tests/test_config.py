@@ -137,6 +137,7 @@ ENV_CHOSEN = {
     "reflections": True,
     "max_grad_norm": 0.5,
     "switched_share": 0.5,
+    "batch_size": 128,
 }
 
 

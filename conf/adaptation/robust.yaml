@@ -12,3 +12,4 @@ circle_outputs: ${env.circle_outputs}
 reflections: ${env.reflections}
 max_grad_norm: ${env.max_grad_norm}
 switched_share: ${env.switched_share}
+batch_size: ${env.batch_size}

@@ -12,6 +12,7 @@ circle_outputs: true       # adaptation.circle_outputs here: μ's (cos, sin) pai
 reflections: false         # adaptation.reflections here (on with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 max_grad_norm: null        # adaptation.max_grad_norm here (1.0 with the oracle: conf/env_forward_model/acrobot_oracle.yaml)
 switched_share: 0.0        # adaptation.switched_share here: uniform windows (no flow shift hides: identifiability/hidden_flow_shift 0; not measured)
+batch_size: 64             # adaptation.batch_size here: 16 windows of 4 pairs (not measured at 256)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, Acrobot-v1
   timesteps: 100000
   hyperparams:

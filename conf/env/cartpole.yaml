@@ -12,6 +12,7 @@ circle_outputs: false      # adaptation.circle_outputs here: no angles (θ itsel
 reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
 max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
 switched_share: 0.0        # adaptation.switched_share here: uniform windows (no flow shift hides: identifiability/hidden_flow_shift 0; not measured)
+batch_size: 64             # adaptation.batch_size here: 16 windows of 4 pairs (not measured at 256)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, CartPole-v1
   timesteps: 50000
   hyperparams:

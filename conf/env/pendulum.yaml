@@ -19,6 +19,7 @@ circle_outputs: false      # adaptation.circle_outputs here: off, as measured (1
 reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
 max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
 switched_share: 0.0        # adaptation.switched_share here: uniform windows (torques change at most steps; no flow shift hides; not measured)
+batch_size: 64             # adaptation.batch_size here: 16 windows of 4 pairs (not measured at 256)
 sac:                       # policy=sac: rl-baselines3-zoo's sac.yml, Pendulum-v1
   timesteps: 20000
   hyperparams:
