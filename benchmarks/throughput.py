@@ -12,50 +12,34 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
 
 import torch
 
-from gsrl.adaptation import GSRL
+from gsrl.adaptation import GSRL, GSRLRun
 from gsrl.bench import compose
-from gsrl.pipeline import GSRLRun, build, build_policy
+from gsrl.config import build
+from gsrl.specs import env_spec
 
-Optimiser = Callable[[GSRL], torch.optim.Optimizer]  # an Adam to replace the loop's own FusedAdam
-
-VARIANTS: dict[str, tuple[list[str], Optimiser | None]] = {
-    "the defaults (gradient=full, FusedAdam, pairs_per_window=4)": ([], None),
-    "scale_free_loss=false, acting_average=0 (the defaults at commit 3a20e0b)": (
-        ["adaptation.scale_free_loss=false", "adaptation.acting_average=0"],
-        None,
-    ),
-    "gradient=semi with a Polyak target (the defaults before 2026-12-15)": (
-        ["adaptation.gradient=semi", "adaptation.target_network=polyak"],
-        None,
-    ),
-    "torch.optim.Adam(fused=True), stepped by Optimizer.step": (
-        [],
-        lambda agent: torch.optim.Adam(agent.translator.parameters(), lr=agent.s.lr, fused=True),
-    ),
-    "PyTorch's default (foreach) Adam": (
-        [],
-        lambda agent: torch.optim.Adam(agent.translator.parameters(), lr=agent.s.lr),
-    ),
-    "population=4": (["adaptation.population=4"], None),
-    "train_freq=2": (["adaptation.train_freq=2"], None),
-    "train_freq=4": (["adaptation.train_freq=4"], None),
-    "no updates (learning_starts past the run): acting, env and windows only": (
-        ["adaptation.learning_starts=1000000000"],
-        None,
-    ),
+# Each variant's overrides on top of the command line's. Variants measured and dropped (another
+# Adam, the semi-gradient, the defaults of 3a20e0b) are in benchmarks/README.md#throughput.
+VARIANTS: dict[str, list[str]] = {
+    "the defaults": [],
+    "64 target pairs at switched_share 0.9 (MountainCar's before session 43)": [
+        "adaptation.batch_size=64",
+        "adaptation.switched_share=0.9",
+    ],
+    "population=4": ["adaptation.population=4"],
+    "train_freq=2": ["adaptation.train_freq=2"],
+    "no updates (learning_starts past the run): acting, env and windows only": [
+        "adaptation.learning_starts=1000000000"
+    ],
 }
 
 
-def warmed_loop(overrides: list[str], optimiser: Optimiser | None) -> GSRL:
-    """An adaptation loop past learning_starts, optionally with another Adam for comparison."""
+def warmed_loop(overrides: list[str]) -> GSRL:
+    """An adaptation loop past learning_starts."""
     cfg = compose(["logger=none", *overrides])
-    agent = GSRLRun(cfg, build_policy(cfg), build(cfg.perturbation)).agent
-    if optimiser is not None:
-        agent.optimiser = optimiser(agent)
+    agent = GSRLRun(cfg, env_spec(cfg.env.id), build(cfg.policy), build(cfg.perturbation)).agent
     for _ in range(300):
         agent.step()
     return agent
@@ -72,7 +56,7 @@ def steps_per_second(agent: GSRL, steps: int = 1500) -> float:
 def main(overrides: list[str]) -> None:
     torch.set_num_threads(1)
     base = overrides or ["policy=heuristic", "forward_model=oracle"]
-    loops = {name: warmed_loop(base + extra, opt) for name, (extra, opt) in VARIANTS.items()}
+    loops = {name: warmed_loop(base + extra) for name, extra in VARIANTS.items()}
     rates: dict[str, list[float]] = {name: [] for name in loops}
     for _ in range(3):
         for name, agent in loops.items():
