@@ -37,7 +37,7 @@ class AdaptationSettings:
     lr: float = 0.003
     lr_final: float | None = 0.0001  # lr decays linearly to this over the run's steps (null: constant)
     # target pairs per update; robust.yaml takes the env's value: MountainCar's 256 keeps 32 uniform
-    # windows beside its 32 switched ones (below), the others 64 (benchmarks/README.md, session 42)
+    # windows beside its 32 switched ones (below), the others 64 (benchmarks/README.md, session 43)
     batch_size: int = 256
     buffer_size: int = 10_000  # windows kept
     learning_starts: int = 200  # windows stored before the first update

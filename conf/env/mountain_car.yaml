@@ -11,8 +11,8 @@ gradient_steps: 4          # adaptation.gradient_steps here: at 1-2, 10,000 step
 circle_outputs: false      # adaptation.circle_outputs here: no angles
 reflections: false         # adaptation.reflections here: no mirror-symmetric dynamics measured
 max_grad_norm: null        # adaptation.max_grad_norm here: no clip (no runaway gradients measured)
-switched_share: 0.5        # adaptation.switched_share here: half the sampled windows among those whose actions changed; the pushes are bang-bang, so most windows keep one action and cannot pin the phase along its flow (benchmarks/README.md, sessions 39, 42)
-batch_size: 256            # adaptation.batch_size here: 64 windows of 4 pairs, 32 uniform beside 32 switched (at 64 and share 0.9: 2 uniform of 16, and the held-out exp_shear fit less precisely; benchmarks/README.md, session 42)
+switched_share: 0.5        # adaptation.switched_share here: half the sampled windows among those whose actions changed; the pushes are bang-bang, so most windows keep one action and cannot pin the phase along its flow (benchmarks/README.md, sessions 39, 43)
+batch_size: 256            # adaptation.batch_size here: 64 windows of 4 pairs, 32 uniform beside 32 switched (at 64 and share 0.9: 2 uniform of 16, and the held-out exp_shear fit less precisely; benchmarks/README.md, session 43)
 dqn:                       # policy=dqn: rl-baselines3-zoo's dqn.yml, MountainCar-v0
   timesteps: 120000
   hyperparams:
