@@ -53,7 +53,6 @@ ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: 
 DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this (and not twins) are distinct
 STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation
 STREAK = 2  # evaluations in a row with every term at 1 and no alarm before the run is declared
-FLIP_DRAWS = 8  # draws per probe state of a translation error the size of the fit residual (label_free/flips)
 
 
 def scale_free(residual: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -161,21 +160,6 @@ def best_rival(residuals: np.ndarray, agree: np.ndarray, gap: np.ndarray) -> int
     return int(np.argmin(np.where(distinct, residuals, np.inf))) if distinct.any() else None
 
 
-@torch.no_grad()
-def residual_flips(
-    policy: Any, translator: Any, acting: torch.Tensor, actions: np.ndarray, fit: float, tolerance: float
-) -> float:
-    """How much of π the fit residual could still change: the share of probe states whose action
-    moves when the acting translation (W, d; normalised) is off by an error of the residual's size,
-    each channel by the residual × its spread over the probe (``actions``: π's on the translation)."""
-    rng = np.random.default_rng(PROBE_SEED)
-    noise = torch.from_numpy(rng.standard_normal((FLIP_DRAWS, *acting.shape))).float()
-    moved = acting + fit * acting.std(0) * noise
-    moved_actions = policy.act(translator.to_old(moved.reshape(-1, acting.shape[-1]))).numpy()
-    moved_actions = moved_actions.reshape(FLIP_DRAWS, *actions.shape)
-    return float(1 - same_actions(moved_actions, actions[None], bool(policy.n_actions), tolerance).mean())
-
-
 def ramp(value: float, zero: float, one: float) -> float:
     """0 at ``zero``, 1 at ``one``, linear between (either direction), clipped."""
     return float(np.clip((value - zero) / (one - zero), 0.0, 1.0))
@@ -233,9 +217,6 @@ class Confidence:
             "label_free/residual": float(residuals[acting]),
             "label_free/fit_residual": fit,
             "label_free/floor": self.floor,
-            "label_free/flips": residual_flips(
-                agent.policy, agent.translator, translations[acting], actions[acting], fit, self.tolerance
-            ),
             "label_free/margin": margin if np.isfinite(margin) else None,
             "label_free/drift": drift if np.isfinite(drift) else None,
             **{f"label_free/{k}_term": v for k, v in terms.items()},

@@ -19,14 +19,12 @@ from gsrl.confidence import (
     best_rival,
     fit_allowance,
     fit_residual,
-    residual_flips,
     sample_errors,
     scale_free_rmse,
     typical,
 )
 from gsrl.errors import ConfigError
 from gsrl.pipeline import run
-from gsrl.policies import MountainCarHeuristic
 
 # heuristic π + oracle, λ = 10, seed 0: recovered from 500 steps, declared at 2750 (2026-12-18, with
 # the spread floor; 1750 before it, when a budget of 2500 was enough)
@@ -175,17 +173,3 @@ def test_the_fit_reads_the_pairs_whose_actions_changed_where_they_fit_worse():
     switched = np.array([False, False, False, False, False, True, True])
     assert float(fit_residual(errors, switched)) == pytest.approx(0.04)
     assert float(fit_residual(errors, np.zeros(7, bool))) == pytest.approx(0.001)
-
-
-def test_the_flips_count_the_probe_states_an_error_of_the_residuals_size_moves_across_pi():
-    """π pushes with the velocity's sign: a quarter of the probe states lie 0.001 half-ranges from
-    that boundary, the rest 0.5. An error of a 0.01 residual (× the velocity's spread, 0.43) moves
-    about 40 % of the near ones across it; none of the far ones, and nothing without an error."""
-    policy, translator = MountainCarHeuristic(), make_agent().translator
-    rng = np.random.default_rng(0)
-    speed = np.where(np.arange(400) % 4 == 0, 0.001, 0.5) * rng.choice([-1.0, 1.0], 400)
-    acting = torch.tensor(np.stack([rng.uniform(-1, 1, 400), speed], -1), dtype=torch.float32)
-    actions = policy.act(translator.to_old(acting)).numpy().reshape(400, 1)
-    assert residual_flips(policy, translator, acting, actions, 0.0, 0.0) == 0.0
-    assert residual_flips(policy, translator, acting, actions, 1e-5, 0.0) == 0.0
-    assert 0.06 < residual_flips(policy, translator, acting, actions, 0.01, 0.0) < 0.14
