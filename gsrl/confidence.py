@@ -128,11 +128,19 @@ def probe_residuals(
     return statistic(y - probe_targets(agent, x0, idx, k), y)
 
 
-def sensor_noise(one_step: torch.Tensor) -> torch.Tensor:
-    """The per-channel σ (d,) of a white sensor noise that would explain one-step residuals (W, d;
-    normalised): n_{s+1} − n_s has √2 σ, and the median |residual| is 0.6745 of a normal's σ — the
-    median, so a few walls cannot set it."""
-    return one_step.abs().median(0).values / (0.6745 * np.sqrt(2.0))
+def robust_var(x: torch.Tensor) -> torch.Tensor:
+    """Each channel's variance of zero-centred samples (N, d) from their median |x| (0.6745 of a
+    normal's σ): a few walls or clips cannot set it."""
+    return (x.abs().median(0).values / 0.6745) ** 2
+
+
+def sensor_noise(one_step: torch.Tensor, next_step: torch.Tensor) -> torch.Tensor:
+    """The per-channel σ (d,) of the white sensor noise in consecutive one-step residuals (N, d)
+    each, normalised: white noise n gives n₁ − n₀ then n₂ − n₁, whose covariance is −σ², while an
+    error of μ that varies smoothly along the path gives a positive one (so no noise, however large
+    the residuals); the covariance as (var e₀ + var e₁ − var(e₀ + e₁)) / 2, from robust variances."""
+    both = robust_var(one_step) + robust_var(next_step) - robust_var(one_step + next_step)
+    return (both / 2).clamp_min(0.0).sqrt()
 
 
 def noise_null(
@@ -216,7 +224,7 @@ class Probe:
     k: np.ndarray  # (W, 1) one future step in each
     x0: torch.Tensor  # (P, W, d) each member's start translations, old units
     y: torch.Tensor  # (P, W, d) each member's translations of the future steps, normalised
-    first: torch.Tensor  # (P, W, d) ... and of each window's first future step
+    early: torch.Tensor  # (P, W, 2, d) ... and of each window's first two future steps (one if λ = 1)
     errors: torch.Tensor  # (P, W) scale-free pair errors
     switched: np.ndarray  # (W,) the pairs whose window's actions changed before their future step
     actions: np.ndarray  # (P, W, A) π's actions through each member on the starts
@@ -291,20 +299,24 @@ class Confidence:
     @torch.no_grad()
     def noise_reading(self, agent: Any, probe: Probe, acting: int) -> tuple[float | None, float | None]:
         """The acting member's fit on the probe's pairs beyond the first step, and the noise null's
-        on the same pairs (:func:`noise_null`, its σ from the acting member's one-step residuals);
-        None for both where every pair is a first step (λ = 1: one step cannot tell them apart)."""
-        later = probe.k[:, 0] > 0
+        on the same pairs (:func:`noise_null`, its σ from the acting member's consecutive one-step
+        residuals in the windows of two steps or more); None for both where no pair is beyond a
+        first step (λ = 1: one step cannot tell a noise from an error)."""
+        later, two = probe.k[:, 0] > 0, agent.buffer.length[probe.idx] >= 2
         if not later.any():
             return None, None
-        start = probe.x0[acting]
-        one_step = (
-            probe.first[acting] - probe_targets(agent, start[None], probe.idx, np.zeros_like(probe.k))[0]
+        tr, start = agent.translator, probe.x0[acting]
+        first, second = probe.early[acting, two, 0], probe.early[acting, two, 1]
+        actions = torch.as_tensor(agent.buffer.actions[probe.idx[two]])
+        one_step = first - tr.to_normalised(rollout(agent.forward_model, start[two], actions[:, :1])[:, 0])
+        next_step = second - tr.to_normalised(
+            rollout(agent.forward_model, tr.to_old(first), actions[:, 1:2])[:, 0]
         )
-        null = noise_null(agent, start, probe.idx, probe.k, sensor_noise(one_step))
+        null = noise_null(agent, start, probe.idx, probe.k, sensor_noise(one_step, next_step))
         null_errors = sample_errors(null, probe.y[acting])  # the data's spread, as the fit's
-        switched = probe.switched[later]
-        fit = self.read(probe.errors[acting][torch.from_numpy(later)], switched)
-        return float(fit), float(self.read(null_errors[torch.from_numpy(later)], switched))
+        switched, later = probe.switched[later], torch.from_numpy(later)
+        fit = self.read(probe.errors[acting][later], switched)
+        return float(fit), float(self.read(null_errors[later], switched))
 
     @torch.no_grad()
     def drift(self, agent: Any, acting: int) -> float:
@@ -332,8 +344,9 @@ class Confidence:
         errors = probe_residuals(agent, x0, y, idx, k, sample_errors)
         switched = buf.switch[idx] <= k[:, 0]  # the buffer's record of each window's first change of action
         actions = np.stack([agent.policy.act(x0[m]).numpy().reshape(len(idx), -1) for m in range(tr.members)])
-        first = tr.encode(torch.from_numpy(buf.future[idx, 0]))
-        return Probe(idx, k, x0, y, first, errors, switched, actions, tr.to_normalised(x0))
+        steps = buf.future[idx, :2]  # (W, 2, d⁺), one step where λ = 1
+        early = tr.encode(torch.from_numpy(steps.reshape(-1, steps.shape[-1]))).unflatten(1, steps.shape[:2])
+        return Probe(idx, k, x0, y, early, errors, switched, actions, tr.to_normalised(x0))
 
     def describe_alarm(
         self, acting: int, rival: int | None, agree: np.ndarray, gaps: np.ndarray

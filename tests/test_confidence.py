@@ -183,14 +183,18 @@ def test_the_fit_reads_the_pairs_whose_actions_changed_where_they_fit_worse():
     assert float(fit_residual(errors, np.zeros(7, bool))) == pytest.approx(0.001)
 
 
-def test_sensor_noise_is_read_from_one_step_residuals_and_a_few_walls_cannot_set_it():
-    """White noise of σ at both ends of a step gives residuals of √2 σ; the median reads σ back even
-    with 5 % of the residuals thrown far (a wall, a clip)."""
+def test_sensor_noise_is_read_from_consecutive_one_step_residuals_not_from_their_size():
+    """White noise of σ gives consecutive residuals n₁ − n₀, n₂ − n₁: σ comes back, even with 5 % of
+    them thrown far (a wall, a clip); a smooth error of the same size, alike at consecutive steps,
+    reads as no noise."""
     g = torch.Generator().manual_seed(0)
     sigma = torch.tensor([0.02, 0.005])
-    one_step = (torch.randn(4000, 2, generator=g) - torch.randn(4000, 2, generator=g)) * sigma
+    n = torch.randn(3, 4000, 2, generator=g) * sigma
+    one_step, next_step = n[1] - n[0], n[2] - n[1]
     one_step[:200] += 3.0
-    assert torch.allclose(sensor_noise(one_step), sigma, rtol=0.1)
+    assert torch.allclose(sensor_noise(one_step, next_step), sigma, rtol=0.1)
+    smooth = 0.03 * torch.randn(4000, 2, generator=g)
+    assert (sensor_noise(smooth, smooth + 0.001 * torch.randn(4000, 2, generator=g)) < 0.001).all()
 
 
 def test_a_noise_explains_a_fit_within_its_slack_up_to_its_cap_and_not_without_later_pairs():
@@ -214,13 +218,11 @@ def truth_probe(agent, velocity_scale: float, noise: float) -> Probe:
         y = tr.to_normalised(torch.from_numpy(obs)) * torch.tensor([1.0, velocity_scale])
         return (y + noise * torch.randn(y.shape, generator=g))[None]
 
-    x0, y, first = (
-        tr.to_old(translate(buf.start[idx])),
-        translate(buf.future[idx, k[:, 0]]),
-        translate(buf.future[idx, 0]),
-    )
+    x0, y = tr.to_old(translate(buf.start[idx])), translate(buf.future[idx, k[:, 0]])
+    steps = buf.future[idx, :2]
+    early = translate(steps.reshape(-1, steps.shape[-1])).unflatten(1, steps.shape[:2])
     errors = probe_residuals(agent, x0, y, idx, k, sample_errors)
-    return Probe(idx, k, x0, y, first, errors, buf.switch[idx] <= k[:, 0], np.zeros((1, len(idx), 1)), y)
+    return Probe(idx, k, x0, y, early, errors, buf.switch[idx] <= k[:, 0], np.zeros((1, len(idx), 1)), y)
 
 
 def test_a_right_translation_of_a_noisy_sensor_fits_its_noise_null_and_an_error_of_mu_does_not():
