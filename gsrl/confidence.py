@@ -208,11 +208,16 @@ def ramp(value: float, zero: float, one: float) -> float:
     return float(np.clip((value - zero) / (one - zero), 0.0, 1.0))
 
 
+def noise_allowance(null: float | None) -> float:
+    """The fit residual a sensor's noise explains: NOISE_SLACK × the noise null's, at most
+    NOISE_MOST; 0 without a null (λ = 1) or noise."""
+    return 0.0 if null is None or not np.isfinite(null) else min(NOISE_SLACK * null, NOISE_MOST)
+
+
 def noise_term(noise_fit: float | None, null: float | None) -> float:
     """The fit term as a sensor's noise explains it: 1 while the pairs beyond the first step fit
-    within NOISE_SLACK of the noise null's residual (at most NOISE_MOST), 0 at twice that; 0 without
-    such pairs or noise."""
-    allowed = 0.0 if null is None else min(NOISE_SLACK * null, NOISE_MOST)
+    within :func:`noise_allowance`, 0 at twice it; 0 where it is 0."""
+    allowed = noise_allowance(null)
     return ramp(noise_fit, 2 * allowed, allowed) if allowed > 0 else 0.0
 
 
