@@ -3,17 +3,15 @@
     python benchmarks/label_free.py multirun/DATE/TIME [more sweep dirs, or gsrl.bench --out dirs]
 
 The declaration is re-derived from each evaluation's logged signals (``label_free/fit_residual``,
-``floor``, ``noise_fit``, ``noise_null``, ``drift``, ``alarm``) with gsrl.confidence's current
-thresholds, so runs logged under other thresholds are judged by today's rule (runs logged before
-session 45 have no noise null: f's allowance alone judges their fit; runs logged before 2026-12-24
-logged the RMS over probe pairs as ``residual`` and ``floor``, not today's median pair: rerun
-those; runs logged before session 38 have no ``fit_residual``, whose switched pairs they did not
-read: their ``residual`` stands in). Per configuration (a job's overrides minus ``seed``): the
-evaluations that declared recovery while the ground-truth criterion failed at the same step (wrong
-declarations), the runs with any, the runs declared at the end but not recovered, the recovered
-runs that were declared at the end (recall), and the budget ``stop=declared`` uses (the first
-declaring evaluation: runs are deterministic, so the budget run up to that step is the stopped
-run) against the steps to recovery.
+``floor``, ``drift``, ``alarm``) with gsrl.confidence's current thresholds, so runs logged under
+other thresholds are judged by today's rule (runs logged before 2026-12-24 logged the RMS over probe
+pairs as ``residual`` and ``floor``, not today's median pair: rerun those; runs logged before
+session 38 have no ``fit_residual``, whose switched pairs they did not read: their ``residual``
+stands in). Per configuration (a job's overrides minus ``seed``): the evaluations that declared
+recovery while the ground-truth criterion failed at the same step (wrong declarations), the runs
+with any, the runs declared at the end but not recovered, the recovered runs that were declared at
+the end (recall), and the budget ``stop=declared`` uses (the first declaring evaluation: runs are
+deterministic, so the budget run up to that step is the stopped run) against the steps to recovery.
 """
 
 from __future__ import annotations
@@ -24,21 +22,18 @@ from pathlib import Path
 
 import numpy as np
 
-from gsrl.confidence import FIT_FLOOR, FIT_SLACK, STABLE, STREAK, fit_allowance, noise_allowance
+from gsrl.confidence import FIT_FLOOR, FIT_SLACK, STABLE, STREAK, fit_allowance
 from gsrl.report import Job, configurations, job_dirs, read_job
 
 
 def declarations(rows: list[dict]) -> list[bool]:
-    """Per evaluation, whether today's rule declares: fit (as f or the sensor's noise allows) and
-    stability met and no alarm, STREAK in a row."""
+    """Per evaluation, whether today's rule declares: fit and stability met and no alarm, STREAK in a row."""
     flags, streak = [], 0
     for r in rows:
         residual = r.get("label_free/fit_residual", r.get("label_free/residual", math.nan))
         drift = r.get("label_free/drift", math.nan)
         allowed = fit_allowance(r.get("label_free/floor", 0.0), FIT_FLOOR, FIT_SLACK)
-        noisy = noise_allowance(r.get("label_free/noise_null"))
-        fits = residual <= allowed or (noisy > 0 and r.get("label_free/noise_fit", math.nan) <= noisy)
-        met = fits and drift <= STABLE and r.get("label_free/alarm") == 0.0
+        met = residual <= allowed and drift <= STABLE and r.get("label_free/alarm") == 0.0
         streak = streak + 1 if met else 0
         flags.append(streak >= STREAK)
     return flags

@@ -9,11 +9,7 @@ before the change — at every evaluation:
   wall, a clip — cannot set it; where a shift along the flow hides from that pair, as on
   MountainCar, also the median of the pairs whose window's actions changed, which alone see it),
   against f's own residual on held-out old data in the same units (``floor``): a right μ is as
-  consistent as f allows, no more; or, on a noisy sensor, as consistent as the noise allows: the
-  pairs beyond the first step against a **null**, the residuals a right μ would show if the
-  one-step residuals were all white sensor noise (an error of μ, nearly the same at consecutive
-  steps, barely shows in one step and grows with the horizon; a sensor's noise is as large at
-  the first step as at the last);
+  consistent as f allows, no more;
 - **margin**: the best residual among the *distinct* members (those that drive π to other actions on
   the probe states, not merely other weights, and are not the acting one's twins) over the acting
   one's: no rival explains the data almost as well;
@@ -53,11 +49,6 @@ FIT_SLACK, FIT_FLOOR = 2.0, 0.005
 # 0.05 is below that f's median floor (0.071), so nothing is declared through it, and above the
 # right μ of MountainCar's and CartPole's learned f (at most 0.019 in session 35)
 FIT_MOST = 0.05
-# ... or the pairs beyond the first step fit within NOISE_SLACK of the noise null's: the noise
-# families' runs read 0.82–1.25 of it, right but imprecise translations (μ's own error, held-out
-# sensors) 2.6–5, a wrong one (norm_twist) 3.4 (benchmarks/README.md, "Session 45"); and that
-# null never above NOISE_MOST of the data's spread: a noise that large hides errors of its size
-NOISE_SLACK, NOISE_MOST = 1.5, 0.1
 ALARM_MARGIN = 1.5  # a distinct rival within this factor of the acting member: the alarm stands
 DISTINCT = 0.9  # members whose π-actions agree on fewer probe states than this (and not twins) are distinct
 STABLE = 0.015  # the acting translation moved at most this (half-ranges) since the last evaluation
@@ -107,13 +98,6 @@ def draw_probe(buffer: Any, rng: np.random.Generator, windows: int) -> tuple[np.
     return idx, k
 
 
-def probe_targets(agent: Any, x0: torch.Tensor, idx: np.ndarray, k: np.ndarray) -> torch.Tensor:
-    """f's predictions (B, W, d; normalised) from start translations x0 (B, W, d; old units) through
-    the probe windows' actions to their future steps k (W, 1)."""
-    rollouts = window_rollouts(agent.forward_model, x0, agent.buffer.actions[idx], k)
-    return gather_targets(agent.translator, rollouts, k)
-
-
 def probe_residuals(
     agent: Any,
     x0: torch.Tensor,
@@ -125,36 +109,9 @@ def probe_residuals(
     """How consistent each set of start translations x0 (B, W, d; old units) is with its futures y
     (B, W, d; normalised) under f through the probe windows' actions: ``statistic`` over the W
     windows of the residual and y, (B,)."""
-    return statistic(y - probe_targets(agent, x0, idx, k), y)
-
-
-def robust_var(x: torch.Tensor) -> torch.Tensor:
-    """Each channel's variance of zero-centred samples (N, d) from their median |x| (0.6745 of a
-    normal's σ): a few walls or clips cannot set it."""
-    return (x.abs().median(0).values / 0.6745) ** 2
-
-
-def sensor_noise(one_step: torch.Tensor, next_step: torch.Tensor) -> torch.Tensor:
-    """The per-channel σ (d,) of the white sensor noise in consecutive one-step residuals (N, d)
-    each, normalised: white noise n gives n₁ − n₀ then n₂ − n₁, whose covariance is −σ², while an
-    error of μ that varies smoothly along the path gives a positive one (so no noise, however large
-    the residuals); the covariance as (var e₀ + var e₁ − var(e₀ + e₁)) / 2, from robust variances."""
-    both = robust_var(one_step) + robust_var(next_step) - robust_var(one_step + next_step)
-    return (both / 2).clamp_min(0.0).sqrt()
-
-
-def noise_null(
-    agent: Any, x0: torch.Tensor, idx: np.ndarray, k: np.ndarray, sigma: torch.Tensor
-) -> torch.Tensor:
-    """The residuals (W, d; normalised) the probe pairs would show if the start translations x0
-    (W, d; old units) were right and o⁺ carried white noise of ``sigma``: f's prediction from x0
-    moved by one draw of it, against its prediction from x0 with another draw at the future step
-    (a generator of its own: the loop's draws are untouched)."""
-    g = torch.Generator().manual_seed(PROBE_SEED)
-    moved = x0 + torch.randn(x0.shape, generator=g) * sigma * agent.translator.half_range
-    future_noise = torch.randn(x0.shape, generator=g) * sigma
-    targets = probe_targets(agent, torch.stack([x0, moved]), idx, k)
-    return targets[0] + future_noise - targets[1]
+    rollouts = window_rollouts(agent.forward_model, x0, agent.buffer.actions[idx], k)
+    target = gather_targets(agent.translator, rollouts, k)
+    return statistic(y - target, y)
 
 
 @torch.no_grad()
@@ -208,34 +165,6 @@ def ramp(value: float, zero: float, one: float) -> float:
     return float(np.clip((value - zero) / (one - zero), 0.0, 1.0))
 
 
-def noise_allowance(null: float | None) -> float:
-    """The fit residual a sensor's noise explains: NOISE_SLACK × the noise null's, at most
-    NOISE_MOST; 0 without a null (λ = 1) or noise."""
-    return 0.0 if null is None or not np.isfinite(null) else min(NOISE_SLACK * null, NOISE_MOST)
-
-
-def noise_term(noise_fit: float | None, null: float | None) -> float:
-    """The fit term as a sensor's noise explains it: 1 while the pairs beyond the first step fit
-    within :func:`noise_allowance`, 0 at twice it; 0 where it is 0."""
-    allowed = noise_allowance(null)
-    return ramp(noise_fit, 2 * allowed, allowed) if allowed > 0 else 0.0
-
-
-@dataclass
-class Probe:
-    """One evaluation's fixed-seed draw of buffered windows and every member's signals on it."""
-
-    idx: np.ndarray  # (W,) the windows
-    k: np.ndarray  # (W, 1) one future step in each
-    x0: torch.Tensor  # (P, W, d) each member's start translations, old units
-    y: torch.Tensor  # (P, W, d) each member's translations of the future steps, normalised
-    early: torch.Tensor  # (P, W, 2, d) ... and of each window's first two future steps (one if λ = 1)
-    errors: torch.Tensor  # (P, W) scale-free pair errors
-    switched: np.ndarray  # (W,) the pairs whose window's actions changed before their future step
-    actions: np.ndarray  # (P, W, A) π's actions through each member on the starts
-    translations: torch.Tensor  # (P, W, d) the starts' translations, normalised
-
-
 @dataclass
 class Confidence:
     """The label-free signals of one run, evaluation after evaluation (state: the last probe actions
@@ -258,13 +187,12 @@ class Confidence:
         probe = self.probe(agent)
         if probe is None:  # no window stored yet: nothing to judge
             return {"label_free/confidence": 0.0, "label_free/declared": False, "label_free/alarm": False}
-        residuals = typical(probe.errors).numpy()  # (P,): each member's typical pair, for the margin
+        errors, switched, actions, translations = probe
+        residuals = typical(errors).numpy()  # (P,): each member's typical pair, for the margin
         acting = agent.selected
-        fit = float(self.read(probe.errors[acting], probe.switched))
-        noise_fit, null = self.noise_reading(agent, probe, acting)
+        fit = float(fit_residual(errors[acting], switched) if self.read_switched else residuals[acting])
         # (P,): where π's actions through each member match those through the acting one, as evaluation counts
         discrete = bool(agent.policy.n_actions)
-        actions, translations = probe.actions, probe.translations
         agree = same_actions(actions, actions[acting], discrete, self.tolerance).mean(1)
         gaps = (translations - translations[acting]).pow(2).mean(1).numpy()  # (P, d) mean square, half-ranges
         rival = best_rival(residuals, agree, np.sqrt(gaps.mean(-1)))
@@ -272,7 +200,7 @@ class Confidence:
         drift = self.drift(agent, acting)
         allowed = fit_allowance(self.floor)
         terms = {
-            "fit": max(ramp(fit, 2 * allowed, allowed), noise_term(noise_fit, null)),
+            "fit": ramp(fit, 2 * allowed, allowed),
             "margin": 1.0 if rival is None else ramp(margin, 1.0, ALARM_MARGIN),
             "stability": ramp(drift, 2 * STABLE, STABLE),
         }
@@ -289,39 +217,10 @@ class Confidence:
             "label_free/residual": float(residuals[acting]),
             "label_free/fit_residual": fit,
             "label_free/floor": self.floor,
-            "label_free/noise_fit": noise_fit,
-            "label_free/noise_null": null,
             "label_free/margin": margin if np.isfinite(margin) else None,
             "label_free/drift": drift if np.isfinite(drift) else None,
             **{f"label_free/{k}_term": v for k, v in terms.items()},
         }
-
-    def read(self, errors: torch.Tensor, switched: np.ndarray) -> torch.Tensor:
-        """The fit residual of pair errors (N,): the typical pair's, or :func:`fit_residual`'s where
-        a flow shift hides from the typical pair (:attr:`read_switched`)."""
-        return fit_residual(errors, switched) if self.read_switched else typical(errors)
-
-    @torch.no_grad()
-    def noise_reading(self, agent: Any, probe: Probe, acting: int) -> tuple[float | None, float | None]:
-        """The acting member's fit on the probe's pairs beyond the first step, and the noise null's
-        on the same pairs (:func:`noise_null`, its σ from the acting member's consecutive one-step
-        residuals in the windows of two steps or more); None for both where no pair is beyond a
-        first step (λ = 1: one step cannot tell a noise from an error)."""
-        later, two = probe.k[:, 0] > 0, agent.buffer.length[probe.idx] >= 2
-        if not later.any():
-            return None, None
-        tr, start = agent.translator, probe.x0[acting]
-        first, second = probe.early[acting, two, 0], probe.early[acting, two, 1]
-        actions = torch.as_tensor(agent.buffer.actions[probe.idx[two]])
-        one_step = first - tr.to_normalised(rollout(agent.forward_model, start[two], actions[:, :1])[:, 0])
-        next_step = second - tr.to_normalised(
-            rollout(agent.forward_model, tr.to_old(first), actions[:, 1:2])[:, 0]
-        )
-        null = noise_null(agent, start, probe.idx, probe.k, sensor_noise(one_step, next_step))
-        null_errors = sample_errors(null, probe.y[acting])  # the data's spread, as the fit's
-        switched, later = probe.switched[later], torch.from_numpy(later)
-        fit = self.read(probe.errors[acting][later], switched)
-        return float(fit), float(self.read(null_errors[later], switched))
 
     @torch.no_grad()
     def drift(self, agent: Any, acting: int) -> float:
@@ -337,8 +236,10 @@ class Confidence:
         return drift
 
     @torch.no_grad()
-    def probe(self, agent: Any) -> Probe | None:
-        """Every member's signals on a fixed-seed draw of buffered windows (None before the first)."""
+    def probe(self, agent: Any) -> tuple[torch.Tensor, np.ndarray, np.ndarray, torch.Tensor] | None:
+        """On a fixed-seed draw of buffered windows: every member's scale-free pair errors (P, W), the
+        pairs whose window's actions changed before their future (W,), π's actions through each member
+        on the windows' starts (P, W, A), and the translations (P, W, d)."""
         buf, tr = agent.buffer, agent.translator
         if buf.size == 0:
             return None
@@ -349,9 +250,7 @@ class Confidence:
         errors = probe_residuals(agent, x0, y, idx, k, sample_errors)
         switched = buf.switch[idx] <= k[:, 0]  # the buffer's record of each window's first change of action
         actions = np.stack([agent.policy.act(x0[m]).numpy().reshape(len(idx), -1) for m in range(tr.members)])
-        steps = buf.future[idx, :2]  # (W, 2, d⁺), one step where λ = 1
-        early = tr.encode(torch.from_numpy(steps.reshape(-1, steps.shape[-1]))).unflatten(1, steps.shape[:2])
-        return Probe(idx, k, x0, y, early, errors, switched, actions, tr.to_normalised(x0))
+        return errors, switched, actions, tr.to_normalised(x0)
 
     def describe_alarm(
         self, acting: int, rival: int | None, agree: np.ndarray, gaps: np.ndarray

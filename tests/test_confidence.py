@@ -15,20 +15,12 @@ from gsrl.confidence import (
     FIT_FLOOR,
     FIT_MOST,
     FIT_SLACK,
-    NOISE_MOST,
-    NOISE_SLACK,
-    PROBE_WINDOWS,
     Confidence,
-    Probe,
     best_rival,
-    draw_probe,
     fit_allowance,
     fit_residual,
-    noise_term,
-    probe_residuals,
     sample_errors,
     scale_free_rmse,
-    sensor_noise,
     typical,
 )
 from gsrl.errors import ConfigError
@@ -181,64 +173,3 @@ def test_the_fit_reads_the_pairs_whose_actions_changed_where_they_fit_worse():
     switched = np.array([False, False, False, False, False, True, True])
     assert float(fit_residual(errors, switched)) == pytest.approx(0.04)
     assert float(fit_residual(errors, np.zeros(7, bool))) == pytest.approx(0.001)
-
-
-def test_sensor_noise_is_read_from_consecutive_one_step_residuals_not_from_their_size():
-    """White noise of σ gives consecutive residuals n₁ − n₀, n₂ − n₁: σ comes back, even with 5 % of
-    them thrown far (a wall, a clip); a smooth error of the same size, alike at consecutive steps,
-    reads as no noise."""
-    g = torch.Generator().manual_seed(0)
-    sigma = torch.tensor([0.02, 0.005])
-    n = torch.randn(3, 4000, 2, generator=g) * sigma
-    one_step, next_step = n[1] - n[0], n[2] - n[1]
-    one_step[:200] += 3.0
-    assert torch.allclose(sensor_noise(one_step, next_step), sigma, rtol=0.1)
-    smooth = 0.03 * torch.randn(4000, 2, generator=g)
-    assert (sensor_noise(smooth, smooth + 0.001 * torch.randn(4000, 2, generator=g)) < 0.001).all()
-
-
-def test_a_noise_explains_a_fit_within_its_slack_up_to_its_cap_and_not_without_later_pairs():
-    """1 up to NOISE_SLACK × the null's residual, 0 at twice that, the allowance capped at NOISE_MOST;
-    nothing without pairs beyond the first step or without noise."""
-    null = 0.04
-    assert noise_term(NOISE_SLACK * null, null) == 1.0
-    assert noise_term(2 * NOISE_SLACK * null, null) == 0.0
-    assert noise_term(1.5 * NOISE_MOST, 1.0) == pytest.approx(0.5)
-    assert noise_term(None, None) == 0.0 and noise_term(0.0, 0.0) == 0.0
-
-
-def truth_probe(agent, velocity_scale: float, noise: float) -> Probe:
-    """A probe of the buffer whose only member translates o⁺ — here the old observations themselves —
-    with the velocity scaled (an error of μ) and white noise of ``noise`` (normalised units) added."""
-    tr, buf = agent.translator, agent.buffer
-    idx, k = draw_probe(buf, np.random.default_rng(0), PROBE_WINDOWS)
-    g = torch.Generator().manual_seed(1)
-
-    def translate(obs: np.ndarray) -> torch.Tensor:
-        y = tr.to_normalised(torch.from_numpy(obs)) * torch.tensor([1.0, velocity_scale])
-        return (y + noise * torch.randn(y.shape, generator=g))[None]
-
-    x0, y = tr.to_old(translate(buf.start[idx])), translate(buf.future[idx, k[:, 0]])
-    steps = buf.future[idx, :2]
-    early = translate(steps.reshape(-1, steps.shape[-1])).unflatten(1, steps.shape[:2])
-    errors = probe_residuals(agent, x0, y, idx, k, sample_errors)
-    return Probe(idx, k, x0, y, early, errors, buf.switch[idx] <= k[:, 0], np.zeros((1, len(idx), 1)), y)
-
-
-def test_a_right_translation_of_a_noisy_sensor_fits_its_noise_null_and_an_error_of_mu_does_not():
-    """Through the true dynamics: the truth under white noise reads within NOISE_SLACK of the null its
-    one-step residuals imply (a noise is as large at the first step as at the last); a velocity 10 %
-    off without noise reads far above its null (an error barely shows in one step and grows with k);
-    with λ = 1 there is nothing to tell them apart by."""
-    agent = make_agent("identity", lookahead=10)
-    for _ in range(400):
-        agent.step()
-    judge = Confidence(0.0, [], ("position", "velocity"), 0.2, read_switched=True)
-    noisy_fit, noisy_null = judge.noise_reading(agent, truth_probe(agent, 1.0, 0.02), 0)
-    wrong_fit, wrong_null = judge.noise_reading(agent, truth_probe(agent, 1.1, 0.0), 0)
-    assert 0.8 * noisy_null < noisy_fit < NOISE_SLACK * noisy_null
-    assert wrong_fit > 2 * NOISE_SLACK * wrong_null
-    short = make_agent("identity", lookahead=1)
-    for _ in range(200):
-        short.step()
-    assert judge.noise_reading(short, truth_probe(short, 1.0, 0.02), 0) == (None, None)
