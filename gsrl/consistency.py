@@ -99,7 +99,11 @@ def scale_free_score(
 
 
 def scale_free_gradients(
-    y: torch.Tensor, residual: torch.Tensor, delta: float, least_var: torch.Tensor | float = MIN_VAR
+    y: torch.Tensor,
+    residual: torch.Tensor,
+    delta: float,
+    least_var: torch.Tensor | float = MIN_VAR,
+    boxed: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """∂/∂y of the scale-free loss, mean Huber_δ((y − ô)/σ) with σ each dimension's spread (standard
     deviation) of the member's own translations y (P, d, B) over the batch (σ² at least ``least_var``
@@ -112,13 +116,17 @@ def scale_free_gradients(
     with the true dynamics, 1 % of windows (a wall or a clip that a translation off by 1e-3 crosses
     or not) held 99.7 % of the squared residual and kept the fit 5x from the truth; beyond δ they pull
     with a bounded force, and since the threshold scales with σ, inflating μ gains nothing either
-    (benchmarks/README.md, "A robust scale-free loss")."""
+    (benchmarks/README.md, "A robust scale-free loss"). The channels ``boxed`` (d,) marks, which the
+    env's termination box bounds, get no spread part: the box holds their scale, and the spread's
+    push, held at the box's ends, warped CartPole's x inside it (benchmarks/README.md, session 46)."""
     var = y.var(2, keepdim=True)
     floor = torch.as_tensor(least_var).unsqueeze(-1)  # (P, d, 1), or (1,) for a number
     sigma = var.clamp_min(floor).sqrt()
     u = residual / sigma
     psi = u.clamp(-delta, delta) / (sigma * y[0].numel())  # ∂loss/∂residual
     d_sigma = (psi * u).sum(2, keepdim=True) * (var > floor)  # −∂loss/∂σ
+    if boxed is not None:
+        d_sigma = d_sigma * ~boxed[:, None]
     grad = psi - d_sigma * (y - y.mean(2, keepdim=True)) / ((y.shape[2] - 1) * sigma)
     return psi, grad
 
@@ -166,7 +174,10 @@ def pair_loss(
     delta = s.huber_delta
     per_dim = nn.functional.huber_loss(y, target_columns, delta=delta, reduction="none").mean(2)
     if s.scale_free:
-        grad_target_y, grad_y = scale_free_gradients(y, y - target_columns, s.scale_free_delta, least_var)
+        boxed = torch.isfinite(s.termination_box[1]) if s.termination_box is not None else None
+        grad_target_y, grad_y = scale_free_gradients(
+            y, y - target_columns, s.scale_free_delta, least_var, boxed
+        )
     else:
         grad_y = (y - target_columns).clamp(-delta, delta) / y[0].numel()
         grad_target_y = grad_y

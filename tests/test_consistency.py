@@ -14,6 +14,7 @@ from gsrl.consistency import (
     Pairs,
     gather_targets,
     insertion_targets,
+    scale_free_gradients,
     scale_free_score,
     termination_term,
     window_rollouts,
@@ -164,6 +165,24 @@ def test_written_out_gradient_equals_autograd_where_the_spread_floor_binds():
     agent.loss_and_gradients(pairs)
     for p, g in zip(params, want, strict=True):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+def test_channels_the_box_bounds_have_no_spread_part_in_the_gradient():
+    """For channels the termination box bounds, σ is the batch's spread held constant (the box holds
+    their scale); elsewhere σ carries its gradient: the written-out ∂/∂y is autograd's of that loss."""
+    torch.manual_seed(0)
+    members, dims, batch, delta = 3, 4, 32, 0.5
+    y = torch.randn(members, dims, batch, dtype=torch.float64, requires_grad=True)
+    target = y.detach() + 0.4 * torch.randn(members, dims, batch, dtype=torch.float64)
+    boxed = torch.tensor([True, False, True, False])
+    var = y.var(2, keepdim=True)
+    u = (y - target) / torch.where(boxed[:, None], var.detach(), var).sqrt()
+    loss = torch.nn.functional.huber_loss(u, torch.zeros_like(u), delta=delta, reduction="none")
+    (want,) = torch.autograd.grad(loss.mean((1, 2)).sum(), y)
+    psi, grad = scale_free_gradients(y.detach(), (y - target).detach(), delta, boxed=boxed)
+    torch.testing.assert_close(grad, want)
+    torch.testing.assert_close(grad[:, boxed], psi[:, boxed])  # the residual's part alone
+    assert not torch.allclose(grad[:, ~boxed], psi[:, ~boxed])
 
 
 def test_a_batch_at_one_state_pulls_no_harder_than_an_ordinary_one():
